@@ -1,0 +1,109 @@
+"""The action space: body-frame offsets between image frames, 99-level bins, and their text.
+
+a = (dx, dz, dpsi): forward metres, vertical metres (NED: positive is down), yaw change radians,
+from one image frame to the next, in the heading frame of the earlier frame.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from aerialvla.errors import ConfigError
+from aerialvla.geometry import heading_to_body, wrap_angle
+
+N_BINS = 99
+LAND_TEXT = " LAND"
+AXES = ("dx", "dz", "dpsi")
+
+
+@dataclass(frozen=True)
+class ActionSpace:
+    """Ranges per axis and how many trailing frames carry LAND."""
+
+    name: str
+    dx: tuple[float, float]
+    dz: tuple[float, float]
+    dpsi: tuple[float, float]
+    land_frames: int  # paper: the terminal frame only; released code: the last two
+
+    def bounds(self) -> np.ndarray:
+        return np.array([self.dx, self.dz, self.dpsi], dtype=np.float64)
+
+    def yaw_bin_width(self) -> float:
+        return (self.dpsi[1] - self.dpsi[0]) / (N_BINS - 1)
+
+
+PRESETS: dict[str, ActionSpace] = {
+    "paper": ActionSpace("paper", (0.0, 5.0), (-5.0, 5.0), (-math.pi, math.pi), land_frames=1),
+    "aerovla": ActionSpace("aerovla", (0.0, 5.0), (-5.0, 5.0), (-1.1, 1.1), land_frames=2),
+}
+
+
+def preset(name: str) -> ActionSpace:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}") from None
+
+
+def body_offsets(p0: ArrayLike, yaw0: float, p1: ArrayLike, yaw1: float) -> tuple[float, float, float]:
+    """(dx, dz, dpsi) from pose 0 to pose 1, in the heading frame of pose 0.
+
+    The heading (yaw-only) frame keeps dz vertical: tilt while accelerating would otherwise leak
+    forward motion into dz. The closed loop executes the same convention (level velocity along
+    the heading, vertical along NED z)."""
+    d = heading_to_body(yaw0, np.asarray(p1, dtype=np.float64) - np.asarray(p0, dtype=np.float64))
+    return float(d[0]), float(d[2]), float(wrap_angle(yaw1 - yaw0))
+
+
+def quantize(values: ArrayLike, space: ActionSpace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Truncating quantizer: bin = int((clip(v) - min) / (max - min) * 98).
+
+    Returns (bins int16 (..., 3), clipped_low bool (..., 3), clipped_high bool (..., 3))."""
+    v = np.asarray(values, dtype=np.float64)
+    b = space.bounds()
+    lo, hi = b[:, 0], b[:, 1]
+    low, high = v < lo, v > hi
+    frac = (np.clip(v, lo, hi) - lo) / (hi - lo)
+    bins = np.floor(frac * (N_BINS - 1)).astype(np.int16)
+    return bins, low, high
+
+
+def dequantize(bins: ArrayLike, space: ActionSpace) -> np.ndarray:
+    """value = bin / 98 * (max - min) + min."""
+    bb = np.asarray(bins, dtype=np.float64)
+    b = space.bounds()
+    return bb / (N_BINS - 1) * (b[:, 1] - b[:, 0]) + b[:, 0]
+
+
+def zero_bins(space: ActionSpace) -> tuple[int, int, int]:
+    """The bins of the zero action ("00 49 49" for both presets)."""
+    bins, _, _ = quantize([0.0, 0.0, 0.0], space)
+    return tuple(int(x) for x in bins)  # type: ignore[return-value]
+
+
+def action_text(bins: ArrayLike, land: bool) -> str:
+    """'76 58 54', or '00 49 49 LAND' for a terminal frame."""
+    text = " ".join(f"{int(b):02d}" for b in np.asarray(bins).reshape(3))
+    return text + LAND_TEXT if land else text
+
+
+_ACTION_RE = re.compile(r"Action:(.*)$", re.S)
+
+
+def parse_action_text(text: str) -> tuple[tuple[int, int, int] | None, bool]:
+    """The last three integers after 'Action:' (or in the whole text) and whether LAND appears.
+
+    Returns (None, land) when fewer than three numbers in 0..98 are there."""
+    m = _ACTION_RE.search(text)
+    tail = m.group(1) if m else text
+    nums = [int(n) for n in re.findall(r"\d+", tail)]
+    land = "LAND" in tail
+    if len(nums) < 3 or any(n >= N_BINS for n in nums[-3:]):
+        return None, land
+    return (nums[-3], nums[-2], nums[-1]), land

@@ -1,0 +1,238 @@
+"""`aerialvla-data`: curate, inspect, validate, visualise; simulate and serve the embedded world.
+
+Expected failures (bad input, bad config, an incomplete run) print one line and exit 2; they
+never show a traceback.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+
+from aerialvla import __version__
+from aerialvla.errors import AerialVLAError
+
+app = typer.Typer(
+    help="Turn drone flight recordings (TravelUAV layout) into auditable VLA training data.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+stage_app = typer.Typer(help="Run one curation stage alone (its upstream stages must have completed in --out).",
+                        no_args_is_help=True)
+sim_app = typer.Typer(help="The embedded AirSim-protocol world.", no_args_is_help=True)
+app.add_typer(stage_app, name="stage")
+app.add_typer(sim_app, name="sim")
+
+DEFAULT_EMBEDDED = Path("data/embedded")
+DEFAULT_RUNS = Path("runs")
+DEFAULT_CARDS = Path("data_cards")
+
+
+def fail(message: str) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(2)
+
+
+def _default_workers() -> int:
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
+SourceOpt = Annotated[Optional[Path], typer.Option("--source", help="Folder holding the <Map>/<uuid>/ trajectory folders. "
+                                                   "Default: the embedded world's seeded recording (simulated on first use).")]
+OutOpt = Annotated[Optional[Path], typer.Option("--out", help="Run folder (shards, ledger, manifest). Default: runs/<dataset name>.")]
+ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="TOML or JSON file overriding the defaults (see README).")]
+PresetOpt = Annotated[Optional[str], typer.Option("--preset", help="paper (default) or aerovla (released-code conventions).")]
+WorkersOpt = Annotated[int, typer.Option("--workers", min=1, help="Worker processes (output bytes do not depend on it).")]
+SplitsOpt = Annotated[Optional[Path], typer.Option("--splits", help="Folder with trainset.json / seen_valset.json / "
+                                                   "unseen_valset.json. Default: the source folder.")]
+SpawnOpt = Annotated[Optional[Path], typer.Option("--spawn-areas", help="map_spawnarea_info.json: snap targets to the "
+                                                  "official evaluation's object positions.")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", help="No progress bars.")]
+
+
+def _context(source: Path | None, out: Path | None, config: Path | None, preset: str | None,
+             splits: Path | None, spawn_areas: Path | None, progress: bool) -> tuple[Any, dict[str, Any]]:
+    from aerialvla.config import load_config_file, resolve
+    from pipeline.hashing import code_version, stable_hash
+    from pipeline.stage import RunContext
+    from stages.shards import content_config
+    from stages.sources import check_source
+
+    if source is None:
+        source = _embedded_source(progress)
+    source = source.resolve()
+    check_source(source)
+    overrides: dict[str, Any] = load_config_file(config) if config else {}
+    if preset:
+        overrides["preset"] = preset
+    cfg = resolve(overrides)
+    cfg["name"] = cfg["name"] or source.name
+    for label, path in (("splits folder", splits), ("spawn-area table", spawn_areas)):
+        if path is not None and not path.exists():
+            fail(f"{label} {path} does not exist")
+    cfg["inputs"] = {"splits_dir": str(splits.resolve()) if splits else None,
+                     "spawn_areas": str(spawn_areas.resolve()) if spawn_areas else None}
+    out = (out or DEFAULT_RUNS / cfg["name"]).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    ctx = RunContext(out_dir=out, source_root=source, config=cfg, code_version=code_version())
+    header = {
+        "toolkit": {"name": "aerialvla-data", "version": __version__, "code_version": ctx.code_version},
+        "dataset": {"name": cfg["name"], "source": str(source)},
+        "preset": cfg["preset"],
+        "config": cfg,
+        "config_hash": stable_hash(content_config(cfg)),
+    }
+    return ctx, header
+
+
+def _embedded_source(progress: bool) -> Path:
+    """The embedded world's default recording, simulated once into data/embedded/."""
+    from aerialvla.sim.simulate import default_recording
+
+    return default_recording(DEFAULT_EMBEDDED, progress=progress)
+
+
+def _print_stage(report: Any) -> None:
+    c = report.manifest["counts"]
+    drops = ", ".join(f"{k} {v}" for k, v in {**c["dropped"], **c["quarantined"]}.items()) or "none"
+    state = "up to date, skipped" if report.skipped else f"{report.tasks_run}/{report.tasks} tasks run"
+    typer.echo(f"  {report.name:<9} in {c['in']:>7}  kept {c['kept']:>7}  out: {drops}  ({state})", err=True)
+
+
+@app.command()
+def curate(
+    source: SourceOpt = None, out: OutOpt = None, config: ConfigOpt = None, preset: PresetOpt = None,
+    workers: WorkersOpt = _default_workers(), splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
+    card_dir: Annotated[Path, typer.Option("--card-dir", help="Where the data card goes (one folder per dataset).")] = DEFAULT_CARDS,
+    quiet: QuietOpt = False,
+) -> None:
+    """Run every stage: ingest, mosaic, hints, geofilter, binning, shards; then the ledger,
+    the manifest and the data card. Completed work is skipped; an interrupted run resumes."""
+    from aerialvla.datacard import write_data_card
+    from pipeline.run import ReconciliationError, run_pipeline
+    from stages import STAGES
+
+    try:
+        ctx, header = _context(source, out, config, preset, splits, spawn_areas, not quiet)
+        typer.echo(f"curating {ctx.source_root} -> {ctx.out_dir} (preset {ctx.config['preset']}, {workers} worker(s))", err=True)
+        report = run_pipeline(STAGES, ctx, workers=workers, progress=not quiet, header=header, on_stage=_print_stage)
+        card = write_data_card(ctx.out_dir, card_dir / ctx.config["name"])
+    except (AerialVLAError, ReconciliationError) as e:
+        fail(str(e))
+    t = report.manifest["totals"]
+    g = report.manifest["geofilter"]
+    typer.echo(f"frames in {t['frames_in']}: kept {t['kept']}, dropped {t['dropped']} (geofilter {g['drop_percent_of_input']:.2f}% "
+               f"of input, {g['evasions']} evasions kept), quarantined {t['quarantined']}", err=True)
+    typer.echo(f"shards: {len(report.manifest['shards'])} files in {ctx.out_dir / 'shards'}; ledger {ctx.out_dir / 'ledger.parquet'}; "
+               f"data card {card}", err=True)
+
+
+def _make_stage_command(name: str) -> None:
+    def command(
+        source: SourceOpt = None, out: OutOpt = None, config: ConfigOpt = None, preset: PresetOpt = None,
+        workers: WorkersOpt = _default_workers(), splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
+        quiet: QuietOpt = False,
+    ) -> None:
+        from pipeline.runner import StageOrderError
+        from pipeline.run import run_pipeline
+        from stages import STAGES
+
+        try:
+            ctx, _ = _context(source, out, config, preset, splits, spawn_areas, not quiet)
+            run_pipeline(STAGES, ctx, workers=workers, progress=not quiet, only=name, on_stage=_print_stage)
+        except (AerialVLAError, StageOrderError) as e:
+            fail(str(e))
+
+    command.__doc__ = f"Run the {name} stage alone (skipped when its inputs and config are unchanged)."
+    stage_app.command(name)(command)
+
+
+for _name in ("ingest", "mosaic", "hints", "geofilter", "binning", "shards"):
+    _make_stage_command(_name)
+
+
+@app.command()
+def inspect(
+    file: Annotated[Path, typer.Argument(help="A .mcap or .parquet shard.")],
+    frame: Annotated[Optional[int], typer.Option("--frame", help="Show one frame (row order in the file).")] = None,
+    export: Annotated[Optional[Path], typer.Option("--export", help="With --frame: write the mosaic with its labels drawn (PNG).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """What is in a shard, at a glance: container facts, channels or schema, then the content."""
+    from aerialvla.inspect import inspect_file
+
+    if export is not None and frame is None:
+        fail("--export needs --frame N")
+    raise typer.Exit(inspect_file(file, frame=frame, export=export, as_json=as_json))
+
+
+@app.command()
+def validate(run: Annotated[Path, typer.Argument(help="A run folder written by `curate`.")]) -> None:
+    """Re-hash every shard against the manifest, check schemas and count reconciliation.
+    Exits non-zero on any mismatch."""
+    from aerialvla.validate import validate_run
+
+    problems, checked = validate_run(run)
+    for p in problems:
+        typer.echo(f"FAIL {p}", err=True)
+    if problems:
+        typer.echo(f"{len(problems)} problem(s) in {run}", err=True)
+        raise typer.Exit(1)
+    typer.echo(f"ok: {checked}")
+
+
+@app.command()
+def viz(
+    run: Annotated[Path, typer.Argument(help="A run folder written by `curate`.")],
+    out: Annotated[Optional[Path], typer.Option("--out", help="The .rrd to write. Default: RUN/geofilter.rrd")] = None,
+    max_frames: Annotated[Optional[int], typer.Option("--max-frames", min=1, help="Log at most this many filter decisions.")] = None,
+) -> None:
+    """Write a Rerun recording (.rrd, no viewer needed) of the geometry filter's decisions."""
+    from aerialvla.viz import write_recording
+
+    try:
+        path = write_recording(run, out or run / "geofilter.rrd", max_frames=max_frames)
+    except (AerialVLAError, FileNotFoundError) as e:
+        fail(str(e))
+    typer.echo(f"wrote {path}  (open with: rerun {path})")
+
+
+@app.command()
+def card(
+    run: Annotated[Path, typer.Argument(help="A run folder written by `curate`.")],
+    card_dir: Annotated[Optional[Path], typer.Option("--card-dir", help="Default: data_cards/<dataset name>.")] = None,
+) -> None:
+    """Regenerate the data card of a run from its manifest and ledger."""
+    import json
+
+    from aerialvla.datacard import write_data_card
+
+    try:
+        name = json.loads((run / "manifest.json").read_text())["dataset"]["name"]
+        path = write_data_card(run, card_dir or DEFAULT_CARDS / name)
+    except (AerialVLAError, FileNotFoundError, KeyError) as e:
+        fail(f"{run} is not a completed run: {e}")
+    typer.echo(f"wrote {path}")
+
+
+@app.command()
+def version() -> None:
+    """Print the toolkit version."""
+    typer.echo(__version__)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        typer.echo("interrupted; rerun the same command to resume", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

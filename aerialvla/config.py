@@ -1,0 +1,117 @@
+"""The curation config: defaults, presets, loading from TOML/JSON, validation.
+
+The whole resolved config is written into the run manifest and the data card; each stage hashes
+only its own section, so changing e.g. the shard size re-runs only the shards stage.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from aerialvla.actions import PRESETS, preset
+from aerialvla.errors import ConfigError
+
+DEFAULTS: dict[str, Any] = {
+    "name": None,  # dataset name; None -> the source folder's name
+    "preset": "paper",
+    "ingest": {
+        "image_size": [256, 256],  # width, height every RGB view must have
+        "quaternion_tolerance": 1e-3,  # |norm - 1| above this quarantines the frame
+        "description_seed": 0,  # seeds the per-trajectory choice among object descriptions
+        "easy_max_path_m": 250.0,  # ground-truth path length <= this is "easy"
+        "log_period_s": 0.1,
+    },
+    "mosaic": {"size": 224, "quality": 95, "mode": None},  # mode None -> the preset's
+    "hints": {"bearing_noise_deg": 0.0, "noise_seed": 0},
+    "geofilter": {
+        "bearing_threshold_deg": 60.0,
+        # None -> one yaw bin per image step of the preset's action space (see `yaw_rate_eps`)
+        "yaw_rate_eps_rad_s": None,
+        "depth_threshold_m": 20.0,
+        "region": [0.0, 1.0, 0.0, 1.0],  # rows y0..y1, columns x0..x1 as fractions; whole map = the paper
+    },
+    "binning": {},  # everything comes from the preset
+    "shards": {"frames_per_shard": 1000, "mcap": True},
+}
+
+PRESET_MOSAIC = {"paper": "direct", "aerovla": "aerovla"}
+IMAGE_STEP_S = 0.5  # 5 log ticks of 0.1 s
+
+
+def _merge(base: dict[str, Any], override: Mapping[str, Any], path: str = "") -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        where = f"{path}{key}"
+        if key not in base:
+            raise ConfigError(f"unknown config key {where!r}; known: {sorted(base)}")
+        if isinstance(base[key], dict):
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"config key {where!r} must be a table")
+            out[key] = _merge(base[key], value, where + ".") if base[key] else dict(value)
+        else:
+            out[key] = value
+    return out
+
+
+def load_config_file(path: Path) -> dict[str, Any]:
+    try:
+        text = Path(path).read_bytes()
+    except OSError as e:
+        raise ConfigError(f"cannot read config {path}: {e.strerror}") from None
+    try:
+        if str(path).endswith(".json"):
+            return json.loads(text)
+        return tomllib.loads(text.decode())
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"config {path} does not parse: {e}") from None
+
+
+def resolve(overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Defaults <- overrides, then the preset's choices filled in, then validated."""
+    cfg = _merge(DEFAULTS, overrides or {})
+    space = preset(cfg["preset"])
+    if cfg["mosaic"]["mode"] is None:
+        cfg["mosaic"]["mode"] = PRESET_MOSAIC[cfg["preset"]]
+    cfg["binning"] = {"preset": space.name, "dx": list(space.dx), "dz": list(space.dz), "dpsi": list(space.dpsi), "land_frames": space.land_frames}
+    g = cfg["geofilter"]
+    if g["yaw_rate_eps_rad_s"] is None:
+        g["yaw_rate_eps_rad_s"] = yaw_rate_eps(cfg["preset"])
+        g["yaw_rate_eps_source"] = "one yaw bin per image step (bin width / 0.5 s)"
+    else:
+        g["yaw_rate_eps_source"] = "config"
+    _validate(cfg)
+    return cfg
+
+
+def yaw_rate_eps(preset_name: str) -> float:
+    """Default 'near zero' yaw rate: a turn smaller than one yaw bin over one image step cannot
+    show in the label at all, so such a frame is labelled as straight flight."""
+    return PRESETS[preset_name].yaw_bin_width() / IMAGE_STEP_S
+
+
+def _validate(cfg: Mapping[str, Any]) -> None:
+    m = cfg["mosaic"]
+    if not (isinstance(m["size"], int) and m["size"] >= 28 and m["size"] % 2 == 0):
+        raise ConfigError(f"mosaic.size must be an even integer >= 28, got {m['size']!r}")
+    if not (isinstance(m["quality"], int) and 1 <= m["quality"] <= 100):
+        raise ConfigError(f"mosaic.quality must be an integer in 1..100, got {m['quality']!r}")
+    if m["mode"] not in PRESET_MOSAIC.values():
+        raise ConfigError(f"mosaic.mode must be one of {sorted(PRESET_MOSAIC.values())}, got {m['mode']!r}")
+    region = cfg["geofilter"]["region"]
+    if not (len(region) == 4 and 0 <= region[0] < region[1] <= 1 and 0 <= region[2] < region[3] <= 1):
+        raise ConfigError(f"geofilter.region must be [y0, y1, x0, x1] fractions with y0 < y1 and x0 < x1, got {region!r}")
+    if cfg["geofilter"]["yaw_rate_eps_rad_s"] < 0:
+        raise ConfigError("geofilter.yaw_rate_eps_rad_s must be >= 0")
+    if cfg["hints"]["bearing_noise_deg"] < 0:
+        raise ConfigError("hints.bearing_noise_deg must be >= 0")
+    n = cfg["shards"]["frames_per_shard"]
+    if not (isinstance(n, int) and n >= 1):
+        raise ConfigError(f"shards.frames_per_shard must be a positive integer, got {n!r}")
+    w, h = cfg["ingest"]["image_size"]
+    if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
+        raise ConfigError(f"ingest.image_size must be [width, height] positive integers, got {[w, h]!r}")

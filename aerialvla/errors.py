@@ -1,0 +1,22 @@
+"""Named errors: each bad input has its own type, so callers (and users) can tell them apart and
+the CLI can turn expected failures into one-line messages instead of tracebacks."""
+
+
+class AerialVLAError(Exception):
+    """Base of every error this toolkit raises on purpose."""
+
+
+class LayoutError(AerialVLAError, ValueError):
+    """A file or folder does not follow the TravelUAV layout (missing, unparsable, wrong shape)."""
+
+
+class ConfigError(AerialVLAError, ValueError):
+    """A curation config value is unknown or out of range."""
+
+
+class ShardFormatError(AerialVLAError, ValueError):
+    """A file is not a valid shard (unknown type, corrupt, truncated, wrong schema), or rows break the shard contract."""
+
+
+class FrameIndexError(AerialVLAError, IndexError):
+    """A frame index outside the rows a shard holds."""

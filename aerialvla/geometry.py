@@ -1,0 +1,110 @@
+"""NED geometry and quaternions: the single source of every frame convention in the project.
+
+World frame: AirSim NED (x north, y east, z down; 30 m altitude is z = -30). Body frame: x forward,
+y right, z down. Quaternions are numpy arrays in (x, y, z, w) order, as TravelUAV logs store them.
+Yaw is the rotation about +z (down): positive turns right, clockwise seen from above.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Vec = NDArray[np.float64]
+
+
+def wrap_angle(a: ArrayLike) -> NDArray[np.float64] | float:
+    """Wrap radians into [-pi, pi)."""
+    out = (np.asarray(a, dtype=np.float64) + math.pi) % (2.0 * math.pi) - math.pi
+    return float(out) if out.ndim == 0 else out
+
+
+def quat_norm(q: ArrayLike) -> float:
+    return float(np.linalg.norm(np.asarray(q, dtype=np.float64)))
+
+
+def quat_normalize(q: ArrayLike) -> Vec:
+    q = np.asarray(q, dtype=np.float64)
+    n = np.linalg.norm(q)
+    if not np.isfinite(n) or n == 0.0:
+        raise ValueError(f"cannot normalise quaternion {q.tolist()}")
+    return q / n
+
+
+def quat_to_matrix(q: ArrayLike) -> Vec:
+    """Rotation matrix R (body-to-world) of a unit (x, y, z, w) quaternion: v_world = R @ v_body."""
+    x, y, z, w = quat_normalize(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> Vec:
+    """(x, y, z, w) from intrinsic Z-Y-X Euler angles (yaw, then pitch, then roll), radians.
+
+    Same order as AirSim's `euler_to_quaternion(roll, pitch, yaw)`; note the argument order
+    (the official TravelUAV tools swap roll and pitch in one place: we do not).
+    """
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ]
+    )
+
+
+def euler_of(q: ArrayLike) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) radians of an (x, y, z, w) quaternion; inverse of `quat_from_euler`."""
+    x, y, z, w = quat_normalize(q)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def yaw_of(q: ArrayLike) -> float:
+    return euler_of(q)[2]
+
+
+def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:
+    """Hamilton product a * b of (x, y, z, w) quaternions (apply b first, then a)."""
+    ax, ay, az, aw = np.asarray(a, dtype=np.float64)
+    bx, by, bz, bw = np.asarray(b, dtype=np.float64)
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def body_to_world(q: ArrayLike, v: ArrayLike) -> Vec:
+    """Rotate body-frame vector(s) v (..., 3) into the world frame."""
+    return np.asarray(v, dtype=np.float64) @ quat_to_matrix(q).T
+
+
+def world_to_body(q: ArrayLike, v: ArrayLike) -> Vec:
+    """Rotate world-frame vector(s) v (..., 3) into the body frame of orientation q."""
+    return np.asarray(v, dtype=np.float64) @ quat_to_matrix(q)
+
+
+def heading_to_body(yaw: float, v: ArrayLike) -> Vec:
+    """World vector(s) into the yaw-only (heading) frame: x forward level, y right level, z down."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    v = np.asarray(v, dtype=np.float64)
+    x = c * v[..., 0] + s * v[..., 1]
+    y = -s * v[..., 0] + c * v[..., 1]
+    return np.stack([x, y, v[..., 2]], axis=-1)

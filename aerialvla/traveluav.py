@@ -1,0 +1,421 @@
+"""The TravelUAV on-disk layout: the one module that reads and writes it.
+
+    <root>/<Map>/<uuid>/log/NNNNNN.json           one per 0.1 s log tick
+    <root>/<Map>/<uuid>/<camera>/NNNNNN.png        RGB, every 5th tick
+    <root>/<Map>/<uuid>/<camera>_depth/NNNNNN.png  uint8 depth, value = d / 100 * 255
+    <root>/<Map>/<uuid>/mark.json, object_description.json
+    split files: trainset.json, seen_valset.json, unseen_valset.json
+
+Readers are tolerant where the reference marks a fact unverified (only state.position and
+state.orientation are relied on), and never follow a path out of the source root.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import struct
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from aerialvla.errors import LayoutError
+
+CAMERAS = ("frontcamera", "leftcamera", "rightcamera", "rearcamera", "downcamera")
+DEPTH_SUFFIX = "_depth"
+LOG_DIR = "log"
+MARK_FILE = "mark.json"
+DESCRIPTION_FILE = "object_description.json"
+SPAWN_AREA_FILE = "map_spawnarea_info.json"
+LOG_PERIOD_S = 0.1  # implied by the dataset's folder name "replay_data_log0.1_image0.5" (unverified)
+IMAGE_EVERY = 5
+DEPTH_MAX_M = 100.0
+
+# split name -> file name; the last two are this toolkit's refinements of the benchmark's mixed
+# unseen file (the embedded world writes them; the real download does not have them).
+SPLIT_FILES: dict[str, str] = {
+    "train": "trainset.json",
+    "test_seen": "seen_valset.json",
+    "test_unseen": "unseen_valset.json",
+    "test_unseen_object": "unseen_object_valset.json",
+    "test_unseen_map": "unseen_map_valset.json",
+}
+
+
+def depth_dir(camera: str) -> str:
+    return camera + DEPTH_SUFFIX
+
+
+# ---------------------------------------------------------------- depth encoding
+
+def encode_depth_uint8(depth_m: np.ndarray) -> np.ndarray:
+    """Metres -> uint8 counts: clip to [0, 100] m, value = d / 100 * 255 rounded half up
+    (so a decode is within half a count, 0.196 m; no data / sky counts as far)."""
+    d = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=DEPTH_MAX_M, posinf=DEPTH_MAX_M)
+    return np.floor(np.clip(d, 0.0, DEPTH_MAX_M) * 255.0 / DEPTH_MAX_M + 0.5).astype(np.uint8)
+
+
+def decode_depth_m(values: np.ndarray) -> np.ndarray:
+    """uint8 counts -> metres (value * 100 / 255: exact, so count 51 is exactly 20.0 m)."""
+    return np.asarray(values, dtype=np.float64) * DEPTH_MAX_M / 255.0
+
+
+# ---------------------------------------------------------------- writing
+
+def _vec(v: Sequence[float] | np.ndarray | None, n: int) -> list[float]:
+    if v is None:
+        return [0.0] * n
+    return [float(x) for x in np.asarray(v, dtype=np.float64).reshape(n)]
+
+
+def make_log_record(
+    tick: int,
+    position: Sequence[float] | np.ndarray,
+    orientation_xyzw: Sequence[float] | np.ndarray,
+    *,
+    linear_velocity: Sequence[float] | np.ndarray | None = None,
+    linear_acceleration: Sequence[float] | np.ndarray | None = None,
+    angular_velocity: Sequence[float] | np.ndarray | None = None,
+    angular_acceleration: Sequence[float] | np.ndarray | None = None,
+    collision: tuple[bool, str] | None = None,
+    timestamp_ns: int | None = None,
+    imu_angular_velocity: Sequence[float] | np.ndarray | None = None,
+    imu_linear_acceleration: Sequence[float] | np.ndarray | None = None,
+) -> dict[str, Any]:
+    """One `log/NNNNNN.json` record with the benchmark's field names."""
+    q = _vec(orientation_xyzw, 4)
+    ts = int(timestamp_ns) if timestamp_ns is not None else int(round(tick * LOG_PERIOD_S * 1e9))
+    has_collided, object_name = collision if collision is not None else (False, "")
+    state = {
+        "position": _vec(position, 3),
+        "orientation": q,
+        "linear_velocity": _vec(linear_velocity, 3),
+        "linear_acceleration": _vec(linear_acceleration, 3),
+        "angular_velocity": _vec(angular_velocity, 3),
+        "angular_acceleration": _vec(angular_acceleration, 3),
+        "collision": {"has_collided": bool(has_collided), "object_name": str(object_name)},
+        "timestamp": ts,
+    }
+    sensors: dict[str, Any] = {"state": state}
+    if imu_angular_velocity is not None:
+        from aerialvla.geometry import quat_to_matrix
+
+        sensors["imu"] = {
+            "time_stamp": ts,
+            "rotation": quat_to_matrix(q).tolist(),
+            "orientation": q,
+            "linear_acceleration": _vec(imu_linear_acceleration, 3),
+            "angular_velocity": _vec(imu_angular_velocity, 3),
+        }
+    return {"frame": int(tick), "sensors": sensors}
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _json_bytes(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=1, sort_keys=False) + "\n").encode()
+
+
+def _png_bytes(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise LayoutError(f"PNG encoding failed for an array of shape {image.shape}")
+    return buf.tobytes()
+
+
+class TrajectoryWriter:
+    """Writes one trajectory folder `<root>/<map>/<uuid>/` in the TravelUAV layout."""
+
+    def __init__(self, root: Path, map_name: str, uuid: str) -> None:
+        self.dir = Path(root) / map_name / uuid
+
+    def write_log(self, tick: int, record: Mapping[str, Any]) -> None:
+        _atomic_write_bytes(self.dir / LOG_DIR / f"{tick:06d}.json", _json_bytes(record))
+
+    def write_rgb(self, camera: str, tick: int, rgb: np.ndarray) -> None:
+        """`rgb` is HxWx3 uint8 in RGB order; the PNG stores RGB (cv2 wants BGR, hence the flip)."""
+        if camera not in CAMERAS:
+            raise LayoutError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
+        _atomic_write_bytes(self.dir / camera / f"{tick:06d}.png", _png_bytes(np.ascontiguousarray(rgb[..., ::-1])))
+
+    def write_depth(self, camera: str, tick: int, depth_m: np.ndarray) -> None:
+        if camera not in CAMERAS:
+            raise LayoutError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
+        _atomic_write_bytes(self.dir / depth_dir(camera) / f"{tick:06d}.png", _png_bytes(encode_depth_uint8(depth_m)))
+
+    def write_mark(
+        self,
+        object_name: str,
+        target_position: Sequence[float] | np.ndarray,
+        target_rotation: Sequence[float] | np.ndarray | None = None,
+        start: Any = None,
+        end: Any = None,
+    ) -> None:
+        mark = {
+            "object_name": object_name,
+            "target": {"position": _vec(target_position, 3), "rotation": _vec(target_rotation, 3) if target_rotation is not None else [0.0, 0.0, 0.0]},
+            "start": start,
+            "end": end,
+        }
+        _atomic_write_bytes(self.dir / MARK_FILE, _json_bytes(mark))
+
+    def write_descriptions(self, descriptions: Sequence[str]) -> None:
+        _atomic_write_bytes(self.dir / DESCRIPTION_FILE, _json_bytes([str(d) for d in descriptions]))
+
+
+def write_split_files(directory: Path, splits: Mapping[str, Sequence[tuple[str, int]]]) -> list[Path]:
+    """Split files as the benchmark ships them: `{"json": "<Map>/<uuid>/merged_data.json", "frame": k}`,
+    k 1-based and contiguous per trajectory (one entry per image frame)."""
+    written = []
+    for split, entries in splits.items():
+        if split not in SPLIT_FILES:
+            raise LayoutError(f"unknown split {split!r}; expected one of {sorted(SPLIT_FILES)}")
+        rows = [{"json": f"{traj}/merged_data.json", "frame": k} for traj, n in entries for k in range(1, n + 1)]
+        path = Path(directory) / SPLIT_FILES[split]
+        _atomic_write_bytes(path, (json.dumps(rows) + "\n").encode())
+        written.append(path)
+    return written
+
+
+# ---------------------------------------------------------------- reading
+
+@dataclass(frozen=True)
+class TrajectoryRef:
+    map: str
+    uuid: str
+    path: Path  # the trajectory folder, inside the source root
+
+    @property
+    def traj_id(self) -> str:
+        return f"{self.map}/{self.uuid}"
+
+
+def is_inside(root: Path, path: Path) -> bool:
+    """True when `path`, with every symlink resolved, stays inside `root` (also resolved)."""
+    try:
+        Path(os.path.realpath(path)).relative_to(os.path.realpath(root))
+    except ValueError:
+        return False
+    return True
+
+
+def looks_like_trajectory(path: Path) -> bool:
+    return (path / LOG_DIR).exists() or any((path / c).exists() for c in CAMERAS) or (path / MARK_FILE).exists()
+
+
+def discover_trajectories(root: Path) -> Iterator[TrajectoryRef]:
+    """Every `<root>/<Map>/<uuid>/` that looks like a trajectory, in sorted order.
+
+    Symlinked folders are yielded too (ingest quarantines those that leave the root)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise LayoutError(f"source folder {root} does not exist or is not a folder")
+    for map_dir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        for traj_dir in sorted(p for p in map_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            if looks_like_trajectory(traj_dir):
+                yield TrajectoryRef(map_dir.name, traj_dir.name, traj_dir)
+
+
+def tick_of(name: str) -> int | None:
+    """`000005.png` -> 5; None for names that are not a tick number."""
+    stem = name.split(".", 1)[0]
+    return int(stem) if stem.isdigit() else None
+
+
+def list_ticks(folder: Path, suffix: str) -> dict[int, list[Path]]:
+    """tick -> files in `folder` with that tick (more than one means a duplicate: '5.png' and '000005.png')."""
+    out: dict[int, list[Path]] = {}
+    if not folder.is_dir():
+        return out
+    with os.scandir(folder) as it:
+        for entry in it:
+            if entry.name.endswith(suffix):
+                tick = tick_of(entry.name)
+                if tick is not None:
+                    out.setdefault(tick, []).append(Path(entry.path))
+    return out
+
+
+def read_json(path: Path) -> Any:
+    with open(path, "rb") as f:
+        return json.loads(f.read())
+
+
+@dataclass(frozen=True)
+class LogTick:
+    tick: int
+    frame_field: int | None
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+    timestamp_ns: int | None
+    imu_angular_velocity: tuple[float, float, float] | None
+
+
+def parse_log_record(tick: int, record: Any) -> LogTick:
+    """Validate the fields the toolkit relies on; raise LayoutError naming what is wrong."""
+    if not isinstance(record, dict):
+        raise LayoutError("log record is not a JSON object")
+    try:
+        state = record["sensors"]["state"]
+        pos = state["position"]
+        ori = state["orientation"]
+    except (KeyError, TypeError):
+        raise LayoutError("log record lacks sensors.state.position/orientation") from None
+    position = _floats(pos, 3, "position")
+    orientation = _floats(ori, 4, "orientation")
+    ts = state.get("timestamp")
+    imu = record["sensors"].get("imu") if isinstance(record["sensors"], dict) else None
+    w = None
+    if isinstance(imu, dict) and imu.get("angular_velocity") is not None:
+        w = _floats(imu["angular_velocity"], 3, "imu.angular_velocity")
+    frame_field = record.get("frame")
+    return LogTick(
+        tick=tick,
+        frame_field=int(frame_field) if isinstance(frame_field, (int, float)) and not isinstance(frame_field, bool) else None,
+        position=position,  # type: ignore[arg-type]
+        orientation=orientation,  # type: ignore[arg-type]
+        timestamp_ns=int(ts) if isinstance(ts, (int, float)) and not isinstance(ts, bool) and math.isfinite(ts) else None,
+        imu_angular_velocity=w,  # type: ignore[arg-type]
+    )
+
+
+def _floats(v: Any, n: int, what: str) -> tuple[float, ...]:
+    if isinstance(v, dict):  # AirSim struct form {"x_val": ..} (tolerated)
+        keys = ("x_val", "y_val", "z_val", "w_val")[:n]
+        v = [v.get(k) for k in keys]
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise LayoutError(f"{what} is not a list of {n} numbers")
+    try:
+        return tuple(float(x) for x in v)
+    except (TypeError, ValueError):
+        raise LayoutError(f"{what} holds a non-number") from None
+
+
+def read_mark_target(traj_dir: Path) -> tuple[str, tuple[float, float, float]]:
+    """(object_name, target position) from mark.json; LayoutError when missing or unusable."""
+    path = traj_dir / MARK_FILE
+    if not path.is_file():
+        raise LayoutError("mark.json is missing")
+    try:
+        mark = read_json(path)
+        target = mark["target"]["position"]
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise LayoutError("mark.json is not valid JSON") from None
+    except (KeyError, TypeError):
+        raise LayoutError("mark.json has no target.position") from None
+    pos = _floats(target, 3, "mark.json target.position")
+    if not all(math.isfinite(x) for x in pos):
+        raise LayoutError("mark.json target.position is not finite")
+    name = mark.get("object_name", "") if isinstance(mark, dict) else ""
+    return str(name), pos  # type: ignore[return-value]
+
+
+def read_descriptions(traj_dir: Path) -> list[str]:
+    path = traj_dir / DESCRIPTION_FILE
+    if not path.is_file():
+        raise LayoutError("object_description.json is missing")
+    try:
+        data = read_json(path)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise LayoutError("object_description.json is not valid JSON") from None
+    if isinstance(data, str):
+        data = [data]
+    if not isinstance(data, list):
+        raise LayoutError("object_description.json is not a list of strings")
+    out = [d.strip() for d in data if isinstance(d, str) and d.strip()]
+    if not out:
+        raise LayoutError("object_description.json holds no description")
+    return out
+
+
+def read_split_files(directory: Path) -> dict[str, list[str]]:
+    """split name -> the `<Map>/<uuid>` keys its file names (in file order, deduplicated).
+
+    Only the `<Map>/<uuid>` part of each entry's "json" path identifies the trajectory."""
+    out: dict[str, list[str]] = {}
+    for split, fname in SPLIT_FILES.items():
+        path = Path(directory) / fname
+        if not path.is_file():
+            continue
+        try:
+            entries = read_json(path)
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise LayoutError(f"split file {path} is not valid JSON: {e}") from None
+        if not isinstance(entries, list):
+            raise LayoutError(f"split file {path} is not a JSON list")
+        seen: dict[str, None] = {}
+        for i, entry in enumerate(entries):
+            ref = entry.get("json") if isinstance(entry, dict) else entry
+            if not isinstance(ref, str):
+                raise LayoutError(f"split file {path} entry {i} has no 'json' path")
+            parts = [p for p in ref.replace("\\", "/").split("/") if p]
+            if parts and parts[-1].endswith(".json"):
+                parts = parts[:-1]
+            seen.setdefault("/".join(parts[-2:]) if ".." not in parts else "/".join(parts), None)
+        out[split] = list(seen)
+    return out
+
+
+def read_spawn_areas(path: Path) -> dict[str, list[tuple[float, float, float]]]:
+    """map -> object positions from `map_spawnarea_info.json` (fields 9:12 of each 18-field array)."""
+    try:
+        data = read_json(path)
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise LayoutError(f"spawn-area table {path} cannot be read: {e}") from None
+    if not isinstance(data, dict):
+        raise LayoutError(f"spawn-area table {path} is not a JSON object of map -> list")
+    out: dict[str, list[tuple[float, float, float]]] = {}
+    for map_name, areas in data.items():
+        pts = []
+        for i, a in enumerate(areas if isinstance(areas, list) else []):
+            if not isinstance(a, list) or len(a) < 12:
+                raise LayoutError(f"spawn-area table {path}: {map_name}[{i}] has fewer than 12 fields")
+            pts.append(_floats(a[9:12], 3, f"{map_name}[{i}] object xyz"))
+        out[map_name] = pts  # type: ignore[assignment]
+    return out
+
+
+# PNG header: 8-byte signature, then the IHDR chunk (length, "IHDR", width, height, bit depth, colour type).
+_PNG_SIG = b"\x89PNG\r\n\x1a\n"
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
+
+
+@dataclass(frozen=True)
+class PngHeader:
+    width: int
+    height: int
+    channels: int
+    bit_depth: int
+
+
+def read_png_header(path: Path) -> PngHeader:
+    """Size and channels from the IHDR chunk without decoding (cheap validation of every file)."""
+    with open(path, "rb") as f:
+        head = f.read(33)
+    if len(head) == 0:
+        raise LayoutError("zero-byte PNG")
+    if len(head) < 33 or head[:8] != _PNG_SIG or head[12:16] != b"IHDR":
+        raise LayoutError("not a PNG (bad signature or truncated header)")
+    width, height, bit_depth, colour_type = struct.unpack(">IIBB", head[16:26])
+    if colour_type not in _PNG_CHANNELS:
+        raise LayoutError(f"PNG has unknown colour type {colour_type}")
+    return PngHeader(width, height, _PNG_CHANNELS[colour_type], bit_depth)
+
+
+def decode_png(data: bytes, *, grayscale: bool = False) -> np.ndarray:
+    """PNG bytes -> array (BGR for colour, as cv2 gives); LayoutError when truncated or corrupt."""
+    flag = cv2.IMREAD_UNCHANGED if grayscale else cv2.IMREAD_COLOR
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag) if data else None
+    if img is None:
+        raise LayoutError("PNG cannot be decoded (truncated or corrupt)")
+    return img

@@ -1,0 +1,101 @@
+"""A whole run: the stages in order over one pool of workers, then the ledger and the manifest."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from pipeline.atomic import write_json_atomic
+from pipeline.ledger import build_ledger
+from pipeline.runner import StageReport, make_executor, run_stage, write_parquet_atomic
+from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Stage
+
+
+class ReconciliationError(RuntimeError):
+    """Counts do not add up: frames in != kept + dropped + quarantined somewhere."""
+
+
+@dataclass
+class RunReport:
+    stages: list[StageReport]
+    manifest: dict[str, Any]
+
+
+def run_pipeline(stages: Sequence[Stage], ctx: RunContext, *, workers: int = 1, progress: bool = True,
+                 header: dict[str, Any] | None = None, only: str | None = None,
+                 on_stage: Callable[[StageReport], None] | None = None) -> RunReport:
+    """Run every stage (or just `only`, whose upstream must be complete), then, for a full run,
+    write ledger.parquet and manifest.json under ctx.out_dir."""
+    reports: list[StageReport] = []
+    executor = make_executor(workers)
+    try:
+        for stage in stages:
+            if only is not None and stage.name != only:
+                continue
+            report = run_stage(stage, ctx, executor=executor, progress=progress)
+            reports.append(report)
+            if on_stage:
+                on_stage(report)
+    finally:
+        if executor is not None:
+            executor.shutdown()
+    if only is not None:
+        return RunReport(reports, {})
+
+    tasks = {s.name: _tasks_of(ctx, s) for s in stages}
+    ledger = build_ledger(ctx, stages, tasks)
+    write_parquet_atomic(ctx.out_dir / "ledger.parquet", ledger)
+    manifest = (header or {}) | run_summary(ctx, stages, reports, ledger)
+    reconcile(manifest)
+    write_json_atomic(ctx.out_dir / "manifest.json", manifest)
+    return RunReport(reports, manifest)
+
+
+def _tasks_of(ctx: RunContext, stage: Stage) -> list[Any]:
+    from pipeline.stage import Task
+
+    ids = json.loads((ctx.stage_dir(stage.name) / "manifest.json").read_text())["task_ids"]
+    return [Task(i, i) for i in ids]
+
+
+def run_summary(ctx: RunContext, stages: Sequence[Stage], reports: Sequence[StageReport], ledger: Any) -> dict[str, Any]:
+    # JSON objects carry no order a reader may rely on (ours are written with sorted keys).
+    manifest: dict[str, Any] = {"stages": {}, "stage_order": [r.name for r in reports]}
+    for r in reports:
+        m = r.manifest
+        manifest["stages"][r.name] = {k: m[k] for k in ("counts", "config_hash", "input_hash", "code_version")}
+        for k, v in m.items():  # stage-specific results (hints, bins, geofilter, shards ...) go to the top level
+            if k not in ("stage", "counts", "config_hash", "input_hash", "code_version", "config", "task_ids"):
+                manifest[k] = v
+    status = ledger.get_column("status").to_list()
+    manifest["totals"] = {
+        "frames_in": len(status),
+        "kept": status.count(KEPT),
+        "dropped": status.count(DROPPED),
+        "quarantined": status.count(QUARANTINED),
+    }
+    return manifest
+
+
+def reconcile(manifest: dict[str, Any]) -> None:
+    """frames in = kept + dropped + quarantined, per stage and overall; each stage receives
+    exactly what the previous one kept."""
+    problems = []
+    prev_kept = None
+    for name in manifest["stage_order"]:
+        c = manifest["stages"][name]["counts"]
+        out = c["kept"] + sum(c["dropped"].values()) + sum(c["quarantined"].values())
+        if c["in"] != out:
+            problems.append(f"{name}: in {c['in']} != kept {c['kept']} + dropped + quarantined ({out})")
+        if prev_kept is not None and c["in"] != prev_kept:
+            problems.append(f"{name}: received {c['in']} frames but the previous stage kept {prev_kept}")
+        prev_kept = c["kept"]
+    t = manifest["totals"]
+    if t["frames_in"] != t["kept"] + t["dropped"] + t["quarantined"]:
+        problems.append(f"totals: {t}")
+    if manifest["stages"] and t["kept"] != prev_kept:
+        problems.append(f"ledger kept {t['kept']} != last stage kept {prev_kept}")
+    if problems:
+        raise ReconciliationError("; ".join(problems))

@@ -1,0 +1,121 @@
+"""`make bench`: curation throughput against a floor measured in the same run, worker speedup,
+and peak memory at two dataset sizes. Prints figures; asserts nothing.
+
+floor = the bare loop every curation must do at least: decode the front and down PNGs, resize,
+encode the JPEG mosaic, over the same frames with the same worker count. The ratio is
+curated frames/s divided by floor frames/s (1.0 would mean all the bookkeeping is free).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+CLI = [sys.executable, "-m", "aerialvla.cli"]
+
+
+def floor_trajectory(traj_dir: str, size: int = 224, quality: int = 95) -> int:
+    """Decode front + down PNGs, resize each to size x size/2, stack, encode JPEG; frames done."""
+    d = Path(traj_dir)
+    n = 0
+    for front in sorted((d / "frontcamera").glob("*.png")):
+        down = d / "downcamera" / front.name
+        a = cv2.imdecode(np.frombuffer(front.read_bytes(), np.uint8), cv2.IMREAD_COLOR)
+        b = cv2.imdecode(np.frombuffer(down.read_bytes(), np.uint8), cv2.IMREAD_COLOR)
+        m = np.concatenate([cv2.resize(a, (size, size // 2), interpolation=cv2.INTER_AREA),
+                            cv2.resize(b, (size, size // 2), interpolation=cv2.INTER_AREA)])
+        cv2.imencode(".jpg", m, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        n += 1
+    return n
+
+
+def trajectories(source: Path) -> list[str]:
+    return sorted(str(p) for p in source.glob("*/*") if (p / "frontcamera").is_dir())
+
+
+def run_floor(source: Path, workers: int) -> tuple[int, float]:
+    trajs = trajectories(source)
+    t = time.perf_counter()
+    if workers == 1:
+        n = sum(floor_trajectory(p) for p in trajs)
+    else:
+        with ProcessPoolExecutor(workers) as ex:
+            n = sum(ex.map(floor_trajectory, trajs))
+    return n, time.perf_counter() - t
+
+
+def run_curate(source: Path, out: Path, workers: int) -> tuple[dict, float, int]:
+    """A fresh curate in a subprocess: (manifest, seconds, peak RSS KiB of its largest process)."""
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [*CLI, "curate", "--source", str(source), "--out", str(out), "--workers", str(workers), "--quiet",
+           "--card-dir", str(out / "card")]
+    t = time.perf_counter()
+    # A wrapper process per run, so the peak is this run's alone (ru_maxrss of waited-for descendants).
+    done = subprocess.run([sys.executable, "-c", _PEAK_WRAPPER, *cmd], check=True, cwd=ROOT, capture_output=True, text=True)
+    seconds = time.perf_counter() - t
+    manifest = json.loads((out / "manifest.json").read_text())
+    return manifest, seconds, int(done.stdout.strip().splitlines()[-1])
+
+
+_PEAK_WRAPPER = (
+    "import resource, subprocess, sys\n"
+    "subprocess.run(sys.argv[1:], check=True, stdout=subprocess.DEVNULL)\n"
+    "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n"
+)
+
+
+def replicate(source: Path, dest: Path, copies: int) -> Path:
+    """A larger dataset: the same trajectories under new uuids (hard links, no extra disk)."""
+    shutil.rmtree(dest, ignore_errors=True)
+    for traj in trajectories(source):
+        p = Path(traj)
+        for c in range(copies):
+            target = dest / p.parent.name / f"{p.name}-x{c}"
+            shutil.copytree(p, target, copy_function=os.link)
+    return dest
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--source", type=Path, help="TravelUAV-layout folder (default: the embedded recording)")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    if args.source is None:
+        from aerialvla.sim.simulate import default_recording
+
+        args.source = default_recording(ROOT / "data" / "embedded", progress=True)
+    tmp = Path(tempfile.mkdtemp(prefix="aerialvla-bench-"))
+    try:
+        w = args.workers
+        n_floor, t_floor = run_floor(args.source, w)
+        manifest, t_cur, peak1 = run_curate(args.source, tmp / "run", w)
+        frames = manifest["totals"]["frames_in"]
+        _, t_cur1, _ = run_curate(args.source, tmp / "run1", 1)
+        big = replicate(args.source, tmp / "big", 3)
+        manifest_big, t_big, peak3 = run_curate(big, tmp / "run-big", w)
+        print(f"dataset: {args.source}  ({frames} image frames, {manifest['trajectories']['found']} trajectories)")
+        print(f"floor (decode 2 PNG + resize + JPEG), {w} workers: {n_floor / t_floor:8.1f} frames/s  ({t_floor:.2f} s)")
+        print(f"curate (all stages, shards, ledger, card), {w} workers: {frames / t_cur:8.1f} frames/s  ({t_cur:.2f} s, process start-up included)")
+        print(f"ratio curate / floor: {frames / t_cur / (n_floor / t_floor):.3f}")
+        print(f"curate 1 worker: {frames / t_cur1:8.1f} frames/s ({t_cur1:.2f} s); speedup {w} vs 1 workers: {t_cur1 / t_cur:.2f}x")
+        big_frames = manifest_big["totals"]["frames_in"]
+        print(f"peak RSS of the largest process: {peak1 / 1024:.0f} MiB at {frames} frames; "
+              f"{peak3 / 1024:.0f} MiB at {big_frames} frames ({big_frames / t_big:.1f} frames/s)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

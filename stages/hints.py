@@ -1,0 +1,52 @@
+"""hints: the target's bearing in the body frame, the fuzzy hint, and the prompt."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from aerialvla.hints import bearing_deg, hint_for_bearing, noisy_bearing
+from aerialvla.prompt import build_prompt
+from pipeline.stage import KEPT, RunContext, Task, TaskResult
+from stages.common import TrajectoryStage, frame_seed, kept, part
+
+POSE = ["px", "py", "pz", "qx", "qy", "qz", "qw", "target_x", "target_y", "target_z", "description"]
+
+
+class HintsStage(TrajectoryStage):
+    name = "hints"
+    upstream = ("ingest", "mosaic")
+    audit_columns = ("bearing_deg", "hint")
+
+    def run(self, task: Task, ctx: RunContext) -> TaskResult:
+        cfg = ctx.config["hints"]
+        received = kept(ctx, "mosaic", task.id, [])
+        poses = ctx.read_part("ingest", task.id, ["traj_id", "frame", *POSE])
+        frames = received.join(poses, on=["traj_id", "frame"], how="left")
+        rows: list[dict[str, Any]] = []
+        for r in frames.iter_rows(named=True):
+            true = bearing_deg((r["px"], r["py"], r["pz"]), (r["qx"], r["qy"], r["qz"], r["qw"]),
+                               (r["target_x"], r["target_y"], r["target_z"]))
+            rng = np.random.default_rng(frame_seed(cfg["noise_seed"], r["traj_id"], r["frame"]))
+            theta = noisy_bearing(true, cfg["bearing_noise_deg"], rng)
+            hint = hint_for_bearing(theta)
+            rows.append({"traj_id": r["traj_id"], "frame": r["frame"], "bearing_true_deg": true, "bearing_deg": theta,
+                         "hint": hint, "prompt": build_prompt(hint, r["description"]), "status": KEPT})
+        schema = {"bearing_true_deg": pl.Float64, "bearing_deg": pl.Float64, "hint": pl.String, "prompt": pl.String}
+        return TaskResult(part(rows, schema), {"hints": _count(rows)})
+
+    def finalize(self, ctx: RunContext, tasks: list[Task], summaries: list[dict[str, Any]]) -> dict[str, Any]:
+        total: dict[str, int] = {}
+        for s in summaries:
+            for h, n in s["hints"].items():
+                total[h] = total.get(h, 0) + n
+        return {"hints": dict(sorted(total.items()))}
+
+
+def _count(rows: list[dict[str, Any]]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in rows:
+        out[r["hint"]] = out.get(r["hint"], 0) + 1
+    return out

@@ -1,0 +1,159 @@
+"""shards: Parquet and MCAP shards of the kept frames, grouped by split.
+
+The plan orders kept frames by (split, traj_id, frame) and cuts them every `frames_per_shard`;
+each shard is one task, so shards are written in parallel, each holding at most one shard of
+rows (plus one trajectory's parts) in memory, and their bytes do not depend on the worker count.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+import pyarrow.parquet as pq
+
+from aerialvla.shard_schema import METADATA_KEY, SCHEMA_VERSION, SHARD_SCHEMA
+from pipeline.atomic import write_atomic
+from pipeline.hashing import stable_hash, task_id
+from pipeline.runner import file_record, part_sha256
+from pipeline.stage import KEPT, RunContext, Stage, Task, TaskResult
+from stages.common import kept
+from stages.sources import plan_sources
+
+READS = ("ingest", "mosaic", "hints", "geofilter", "binning")
+
+
+def content_config(config: Mapping[str, Any]) -> dict[str, Any]:
+    """The config without where the inputs live: the same data curated from another folder
+    must give the same shard bytes."""
+    return {k: v for k, v in config.items() if k != "inputs"}
+
+
+def shard_metadata(config: Mapping[str, Any]) -> dict[str, Any]:
+    return {"preset": config["preset"], "config_hash": stable_hash(content_config(config)), "schema_version": SCHEMA_VERSION}
+
+
+def shard_name(index: int) -> str:
+    return f"shard-{index:05d}"
+
+
+def load_rows(ctx: RunContext, tid: str, frames: set[int] | None = None) -> pl.DataFrame:
+    """One trajectory's kept frames, joined across stages into shard columns, ordered by frame."""
+    on = ["traj_id", "frame"]
+    df = kept(ctx, "binning", tid, ["action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi", "action_text", "land"])
+    if frames is not None:
+        df = df.filter(pl.col("frame").is_in(sorted(frames)))
+    ingest = ctx.read_part("ingest", tid, ["traj_id", "map", "uuid", "frame", "frame_index", "timestamp_s", "description",
+                                           "split", "difficulty", "px", "py", "pz", "qx", "qy", "qz", "qw", "yaw",
+                                           "target_x", "target_y", "target_z"])
+    df = (df.drop("status")
+          .join(ingest, on=on, how="left")
+          .join(ctx.read_part("mosaic", tid, [*on, "mosaic"]), on=on, how="left")
+          .join(ctx.read_part("hints", tid, [*on, "prompt", "hint", "bearing_deg"]), on=on, how="left")
+          .join(ctx.read_part("geofilter", tid, [*on, "evasion"]), on=on, how="left"))
+    return df.sort("frame").select(
+        "traj_id", "map", "uuid", "frame", "frame_index", "timestamp_s", pl.col("mosaic").alias("image"), "prompt", "hint",
+        "description", "bearing_deg", "action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi", "action_text",
+        "land", pl.col("evasion").fill_null(False), "split", "difficulty",
+        pl.concat_list("px", "py", "pz").alias("position"), pl.concat_list("qx", "qy", "qz", "qw").alias("orientation"), "yaw",
+        pl.concat_list("target_x", "target_y", "target_z").alias("target"),
+    )
+
+
+class ShardsStage(Stage):
+    name = "shards"
+    upstream = READS
+    audit_columns = ("shard",)
+
+    def config(self, config: Mapping[str, Any]) -> dict[str, Any]:
+        return content_config(config)  # the shard metadata records the whole config's hash
+
+    def plan(self, ctx: RunContext) -> list[Task]:
+        per_split: dict[str, list[tuple[str, str, list[int]]]] = {}
+        for t in plan_sources(ctx):
+            if t.payload.get("error"):
+                continue
+            df = kept(ctx, "binning", t.id, []).join(
+                ctx.read_part("ingest", t.id, ["traj_id", "frame", "split"]), on=["traj_id", "frame"], how="left")
+            if df.height:
+                per_split.setdefault(df["split"][0], []).append((t.id, t.key, sorted(df["frame"].to_list())))
+        n = int(ctx.config["shards"]["frames_per_shard"])
+        mcap = bool(ctx.config["shards"]["mcap"])
+        tasks = []
+        for split in sorted(per_split):
+            segments: list[list[Any]] = []
+            filled, index = 0, 0
+            for tid, key, frames in sorted(per_split[split], key=lambda x: x[1]):
+                while frames:
+                    take = frames[: n - filled]
+                    frames = frames[len(take):]
+                    segments.append([tid, key, take])
+                    filled += len(take)
+                    if filled == n:
+                        tasks.append(_shard_task(split, index, segments, mcap))
+                        segments, filled, index = [], 0, index + 1
+            if segments:
+                tasks.append(_shard_task(split, index, segments, mcap))
+        return tasks
+
+    def input_fingerprint(self, task: Task, ctx: RunContext) -> str:
+        parts = [part_sha256(ctx, s, seg[0]) for seg in task.payload["segments"] for s in READS]
+        return stable_hash([parts, dict(task.payload)])
+
+    def run(self, task: Task, ctx: RunContext) -> TaskResult:
+        p = task.payload
+        meta = shard_metadata(ctx.config)
+        table = pl.concat([load_rows(ctx, tid, set(frames)) for tid, _, frames in p["segments"]], how="vertical")
+        arrow = table.to_arrow().cast(SHARD_SCHEMA)
+        pq_path = ctx.out_dir / p["parquet"]
+        write_atomic(pq_path, lambda tmp: _write_parquet(arrow, tmp, meta))
+        if p.get("mcap"):
+            from aerialvla.mcap_io import McapShardWriter
+
+            def write_mcap(tmp: Path) -> None:
+                with McapShardWriter(tmp, metadata=meta) as writer:
+                    for row in table.iter_rows(named=True):
+                        writer.write_row(row)
+
+            write_atomic(ctx.out_dir / p["mcap"], write_mcap)
+        out = table.select("traj_id", "frame").with_columns(
+            shard=pl.lit(p["parquet"]), status=pl.lit(KEPT), reason=pl.lit(None, pl.String), detail=pl.lit(None, pl.String))
+        return TaskResult(out, {"split": p["split"], "rows": table.height})
+
+    def finalize(self, ctx: RunContext, tasks: list[Task], summaries: list[dict[str, Any]]) -> dict[str, Any]:
+        records, wanted = [], set()
+        for t, s in zip(tasks, summaries):
+            for fmt in ("parquet", "mcap"):
+                if t.payload.get(fmt):
+                    path = ctx.out_dir / t.payload[fmt]
+                    wanted.add(path)
+                    records.append(file_record(path, ctx.out_dir) | {"format": fmt, "split": s["split"], "rows": s["rows"]})
+        root = ctx.out_dir / "shards"
+        if root.is_dir():  # shards of an earlier, larger plan must not linger beside the new ones
+            for f in root.rglob("shard-*"):
+                if f not in wanted:
+                    f.unlink()
+        splits: dict[str, dict[str, int]] = {}
+        for s in summaries:
+            d = splits.setdefault(s["split"], {"shards": 0, "frames": 0})
+            d["shards"] += 1
+            d["frames"] += s["rows"]
+        return {"shards": records, "splits": splits}
+
+
+def _shard_task(split: str, index: int, segments: list[list[Any]], mcap: bool) -> Task:
+    name = shard_name(index)
+    key = f"{split}/{name}"
+    return Task(task_id(key), key, {"split": split, "segments": segments, "parquet": f"shards/parquet/{split}/{name}.parquet",
+                                    "mcap": f"shards/mcap/{split}/{name}.mcap" if mcap else None})
+
+
+def _write_parquet(table: pa.Table, path: Path, meta: Mapping[str, Any]) -> None:
+    schema = table.schema.with_metadata({METADATA_KEY: json.dumps(meta, sort_keys=True).encode()})
+    # Row groups of ~256 frames: a reader can fetch one frame without reading the whole shard.
+    pq.write_table(table.replace_schema_metadata(schema.metadata), path, compression="zstd", row_group_size=256,
+                   write_page_checksum=True,
+                   use_dictionary=["traj_id", "map", "uuid", "hint", "split", "difficulty", "description", "prompt"])

@@ -1,0 +1,46 @@
+import json
+import math
+
+import pytest
+
+from aerialvla.config import load_config_file, resolve, yaw_rate_eps
+from aerialvla.errors import ConfigError
+
+
+def test_defaults_follow_the_paper() -> None:
+    cfg = resolve()
+    assert cfg["preset"] == "paper" and cfg["mosaic"]["mode"] == "direct"
+    assert cfg["binning"] == {"preset": "paper", "dx": [0.0, 5.0], "dz": [-5.0, 5.0], "dpsi": [-math.pi, math.pi], "land_frames": 1}
+    # one yaw bin (2 pi / 98 rad) per 0.5 s image step
+    assert cfg["geofilter"]["yaw_rate_eps_rad_s"] == pytest.approx(2 * math.pi / 98 / 0.5)
+    assert cfg["geofilter"]["region"] == [0.0, 1.0, 0.0, 1.0]
+
+
+def test_aerovla_preset_switches_its_conventions() -> None:
+    cfg = resolve({"preset": "aerovla"})
+    assert cfg["mosaic"]["mode"] == "aerovla" and cfg["binning"]["land_frames"] == 2
+    assert cfg["binning"]["dpsi"] == [-1.1, 1.1]
+    assert cfg["geofilter"]["yaw_rate_eps_rad_s"] == pytest.approx(yaw_rate_eps("aerovla")) == pytest.approx(2.2 / 98 / 0.5)
+    assert resolve({"preset": "aerovla", "mosaic": {"mode": "direct"}})["mosaic"]["mode"] == "direct"
+
+
+@pytest.mark.parametrize("bad", [
+    {"presett": "paper"}, {"preset": "fast"}, {"mosaic": {"size": 225}}, {"mosaic": {"quality": 101}},
+    {"geofilter": {"region": [0.5, 0.2, 0, 1]}}, {"shards": {"frames_per_shard": 0}}, {"hints": {"bearing_noise_deg": -1}},
+    {"mosaic": 3},
+])
+def test_bad_config_is_a_named_error(bad) -> None:
+    with pytest.raises(ConfigError):
+        resolve(bad)
+
+
+def test_config_files(tmp_path) -> None:
+    (tmp_path / "c.toml").write_text('preset = "aerovla"\n[shards]\nframes_per_shard = 10\n')
+    (tmp_path / "c.json").write_text(json.dumps({"hints": {"bearing_noise_deg": 5.0}}))
+    (tmp_path / "bad.toml").write_text("preset = ")
+    assert resolve(load_config_file(tmp_path / "c.toml"))["shards"]["frames_per_shard"] == 10
+    assert resolve(load_config_file(tmp_path / "c.json"))["hints"]["bearing_noise_deg"] == 5.0
+    with pytest.raises(ConfigError, match="does not parse"):
+        load_config_file(tmp_path / "bad.toml")
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config_file(tmp_path / "missing.toml")

@@ -1,0 +1,68 @@
+import json
+
+import numpy as np
+import pytest
+
+from aerialvla import traveluav as tu
+from aerialvla.errors import LayoutError
+
+
+def test_depth_encoding_boundaries() -> None:
+    d = np.array([0.0, 20.0, 20.2, 50.0, 100.0, 150.0, np.inf, np.nan, -1.0])
+    counts = tu.encode_depth_uint8(d)
+    assert counts.tolist() == [0, 51, 52, 128, 255, 255, 255, 255, 0]
+    assert tu.decode_depth_m(np.array([51], np.uint8))[0] == 20.0  # exactly, not 20.000000000000004
+    assert tu.decode_depth_m(np.array([52], np.uint8))[0] == pytest.approx(20.392, abs=1e-3)
+    metres = np.linspace(0, 100, 10001)
+    assert np.abs(tu.decode_depth_m(tu.encode_depth_uint8(metres)) - metres).max() <= 100 / 255 / 2 + 1e-12
+
+
+def test_writer_and_reader_round_trip(tmp_path) -> None:
+    w = tu.TrajectoryWriter(tmp_path, "MapA", "u1")
+    rgb = np.zeros((8, 8, 3), np.uint8)
+    rgb[..., 0] = 255  # red in RGB
+    w.write_rgb("frontcamera", 5, rgb)
+    w.write_depth("leftcamera", 5, np.full((8, 8), 20.0))
+    w.write_log(5, tu.make_log_record(5, [1, 2, -3], [0, 0, 0, 1], imu_angular_velocity=[0, 0, 0.5]))
+    w.write_mark("car", [10, 20, 0])
+    w.write_descriptions(["a red car", "  ", "the car"])
+    assert (tmp_path / "MapA/u1/frontcamera/000005.png").is_file()
+    bgr = tu.decode_png((tmp_path / "MapA/u1/frontcamera/000005.png").read_bytes())
+    assert bgr[0, 0].tolist() == [0, 0, 255]  # the PNG holds RGB; cv2 hands back BGR
+    depth = tu.decode_png((tmp_path / "MapA/u1/leftcamera_depth/000005.png").read_bytes(), grayscale=True)
+    assert depth.shape == (8, 8) and int(depth[0, 0]) == 51
+    h = tu.read_png_header(tmp_path / "MapA/u1/leftcamera_depth/000005.png")
+    assert (h.width, h.height, h.channels, h.bit_depth) == (8, 8, 1, 8)
+    lt = tu.parse_log_record(5, tu.read_json(tmp_path / "MapA/u1/log/000005.json"))
+    assert lt.position == (1.0, 2.0, -3.0) and lt.imu_angular_velocity == (0.0, 0.0, 0.5) and lt.timestamp_ns == 500_000_000
+    assert tu.read_mark_target(tmp_path / "MapA/u1") == ("car", (10.0, 20.0, 0.0))
+    assert tu.read_descriptions(tmp_path / "MapA/u1") == ["a red car", "the car"]
+    assert [r.traj_id for r in tu.discover_trajectories(tmp_path)] == ["MapA/u1"]
+
+
+def test_split_files_round_trip_and_only_map_uuid_identifies(tmp_path) -> None:
+    tu.write_split_files(tmp_path, {"train": [("MapA/u1", 3)], "test_seen": [("MapB/u2", 2)]})
+    rows = json.loads((tmp_path / "trainset.json").read_text())
+    assert rows == [{"json": "MapA/u1/merged_data.json", "frame": k} for k in (1, 2, 3)]
+    (tmp_path / "unseen_valset.json").write_text(json.dumps([{"json": "/abs/data/MapC/u3/merged_data.json", "frame": 1}]))
+    assert tu.read_split_files(tmp_path) == {"train": ["MapA/u1"], "test_seen": ["MapB/u2"], "test_unseen": ["MapC/u3"]}
+    with pytest.raises(LayoutError):
+        tu.write_split_files(tmp_path, {"validation": []})
+
+
+def test_png_header_rejects_empty_and_non_png(tmp_path) -> None:
+    (tmp_path / "a.png").write_bytes(b"")
+    (tmp_path / "b.png").write_bytes(b"GIF89a" + b"\0" * 40)
+    with pytest.raises(LayoutError, match="zero-byte"):
+        tu.read_png_header(tmp_path / "a.png")
+    with pytest.raises(LayoutError, match="not a PNG"):
+        tu.read_png_header(tmp_path / "b.png")
+
+
+def test_spawn_area_table(tmp_path) -> None:
+    row = [0, 0, 0, 1, 1, 1, 0, 0, 0, 5.0, 6.0, -0.5, 1, 0, 0, 0, "SM_Car", 1.0]
+    (tmp_path / "t.json").write_text(json.dumps({"MapA": [row]}))
+    assert tu.read_spawn_areas(tmp_path / "t.json") == {"MapA": [(5.0, 6.0, -0.5)]}
+    (tmp_path / "bad.json").write_text(json.dumps({"MapA": [[1, 2, 3]]}))
+    with pytest.raises(LayoutError, match="fewer than 12"):
+        tu.read_spawn_areas(tmp_path / "bad.json")
