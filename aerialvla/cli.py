@@ -113,7 +113,6 @@ def curate(
 ) -> None:
     """Run every stage: ingest, mosaic, hints, geofilter, binning, shards; then the ledger,
     the manifest and the data card. Completed work is skipped; an interrupted run resumes."""
-    from aerialvla.datacard import write_data_card
     from pipeline.run import ReconciliationError, run_pipeline
     from stages import STAGES
 
@@ -121,7 +120,7 @@ def curate(
         ctx, header = _context(source, out, config, preset, splits, spawn_areas, not quiet)
         typer.echo(f"curating {ctx.source_root} -> {ctx.out_dir} (preset {ctx.config['preset']}, {workers} worker(s))", err=True)
         report = run_pipeline(STAGES, ctx, workers=workers, progress=not quiet, header=header, on_stage=_print_stage)
-        card = write_data_card(ctx.out_dir, card_dir / ctx.config["name"])
+        card = _write_cards(ctx.out_dir, card_dir / ctx.config["name"])
     except (AerialVLAError, ReconciliationError) as e:
         fail(str(e))
     t = report.manifest["totals"]
@@ -130,6 +129,19 @@ def curate(
                f"of input, {g['evasions']} evasions kept), quarantined {t['quarantined']}", err=True)
     typer.echo(f"shards: {len(report.manifest['shards'])} files in {ctx.out_dir / 'shards'}; ledger {ctx.out_dir / 'ledger.parquet'}; "
                f"data card {card}", err=True)
+
+
+def _write_cards(run: Path, card_dir: Path) -> Path:
+    """The card beside the shards (so RUN is a dataset folder whose data_files resolve), and a copy
+    in the project's data_cards/ folder."""
+    import shutil
+
+    from aerialvla.datacard import write_data_card
+
+    card = write_data_card(run, run)
+    shutil.copytree(run / "plots", card_dir / "plots", dirs_exist_ok=True)
+    shutil.copyfile(card, card_dir / "README.md")
+    return card_dir / "README.md"
 
 
 def _make_stage_command(name: str) -> None:
@@ -190,7 +202,8 @@ def validate(run: Annotated[Path, typer.Argument(help="A run folder written by `
 def viz(
     run: Annotated[Path, typer.Argument(help="A run folder written by `curate`.")],
     out: Annotated[Optional[Path], typer.Option("--out", help="The .rrd to write. Default: RUN/geofilter.rrd")] = None,
-    max_frames: Annotated[Optional[int], typer.Option("--max-frames", min=1, help="Log at most this many filter decisions.")] = None,
+    max_frames: Annotated[int, typer.Option("--max-frames", min=1, help="Log at most this many filter decisions "
+                                            "(each brings its whole trajectory; keeps the file small on big runs).")] = 500,
 ) -> None:
     """Write a Rerun recording (.rrd, no viewer needed) of the geometry filter's decisions."""
     from aerialvla.viz import write_recording
@@ -210,11 +223,9 @@ def card(
     """Regenerate the data card of a run from its manifest and ledger."""
     import json
 
-    from aerialvla.datacard import write_data_card
-
     try:
         name = json.loads((run / "manifest.json").read_text())["dataset"]["name"]
-        path = write_data_card(run, card_dir or DEFAULT_CARDS / name)
+        path = _write_cards(run, card_dir or DEFAULT_CARDS / name)
     except (AerialVLAError, FileNotFoundError, KeyError) as e:
         fail(f"{run} is not a completed run: {e}")
     typer.echo(f"wrote {path}")
