@@ -21,6 +21,7 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
+    rich_markup_mode="markdown",  # reflows docstring paragraphs in --help
 )
 stage_app = typer.Typer(help="Run one curation stage alone (its upstream stages must have completed in --out).",
                         no_args_is_help=True)
@@ -42,9 +43,9 @@ def _default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
-SourceOpt = Annotated[Optional[Path], typer.Option("--source", help="Folder holding the <Map>/<uuid>/ trajectory folders. "
+SourceOpt = Annotated[Optional[Path], typer.Option("--source", help="Folder holding the MAP/UUID/ trajectory folders. "
                                                    "Default: the embedded world's seeded recording (simulated on first use).")]
-OutOpt = Annotated[Optional[Path], typer.Option("--out", help="Run folder (shards, ledger, manifest). Default: runs/<dataset name>.")]
+OutOpt = Annotated[Optional[Path], typer.Option("--out", help="Run folder (shards, ledger, manifest). Default: runs/NAME (NAME: the source folder name).")]
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="TOML or JSON file overriding the defaults (see README).")]
 PresetOpt = Annotated[Optional[str], typer.Option("--preset", help="paper (default) or aerovla (released-code conventions).")]
 WorkersOpt = Annotated[int, typer.Option("--workers", min=1, help="Worker processes (output bytes do not depend on it).")]
@@ -111,8 +112,10 @@ def curate(
     card_dir: Annotated[Path, typer.Option("--card-dir", help="Where the data card goes (one folder per dataset).")] = DEFAULT_CARDS,
     quiet: QuietOpt = False,
 ) -> None:
-    """Run every stage: ingest, mosaic, hints, geofilter, binning, shards; then the ledger,
-    the manifest and the data card. Completed work is skipped; an interrupted run resumes."""
+    """Curate a dataset: every stage, then the ledger, the manifest and the data card.
+
+    Stages: ingest, mosaic, hints, geofilter, binning, shards. Completed work is skipped; an
+    interrupted run resumes where it stopped, with byte-identical results."""
     from pipeline.run import ReconciliationError, run_pipeline
     from stages import STAGES
 
@@ -185,8 +188,7 @@ def inspect(
 
 @app.command()
 def validate(run: Annotated[Path, typer.Argument(help="A run folder written by `curate`.")]) -> None:
-    """Re-hash every shard against the manifest, check schemas and count reconciliation.
-    Exits non-zero on any mismatch."""
+    """Check a run: shard hashes, schemas and count reconciliation (exit 1 on any mismatch)."""
     from aerialvla.validate import validate_run
 
     problems, checked = validate_run(run)
@@ -218,7 +220,7 @@ def viz(
 @app.command()
 def card(
     run: Annotated[Path, typer.Argument(help="A run folder written by `curate`.")],
-    card_dir: Annotated[Optional[Path], typer.Option("--card-dir", help="Default: data_cards/<dataset name>.")] = None,
+    card_dir: Annotated[Optional[Path], typer.Option("--card-dir", help="Default: data_cards/NAME.")] = None,
 ) -> None:
     """Regenerate the data card of a run from its manifest and ledger."""
     import json
@@ -229,6 +231,44 @@ def card(
     except (AerialVLAError, FileNotFoundError, KeyError) as e:
         fail(f"{run} is not a completed run: {e}")
     typer.echo(f"wrote {path}")
+
+
+@app.command()
+def simulate(
+    out: Annotated[Path, typer.Option("--out", help="Where to write the recording (TravelUAV layout + split files).")],
+    maps: Annotated[Optional[list[str]], typer.Option("--maps", help="Map names (repeat the option); default: one map per style.")] = None,
+    episodes: Annotated[int, typer.Option("--episodes", min=1, help="Episodes per map.")] = 8,
+    seed: Annotated[int, typer.Option("--seed", help="Seeds the maps' episodes: the same seed gives the same files.")] = 0,
+    workers: WorkersOpt = _default_workers(),
+    quiet: QuietOpt = False,
+) -> None:
+    """Record expert demonstrations in the embedded world, in the TravelUAV layout.
+
+    Episodes already on disk are kept (resume); a failed episode is retried with the next seed."""
+    from aerialvla.sim.maps import DEFAULT_MAPS
+    from aerialvla.sim.simulate import simulate as run_simulation
+
+    try:
+        report = run_simulation(out, maps or list(DEFAULT_MAPS), episodes, seed, workers, not quiet)
+    except (AerialVLAError, KeyError, ValueError) as e:
+        fail(str(e))
+    typer.echo(report.summary())
+
+
+@sim_app.command("serve")
+def sim_serve(
+    map_name: Annotated[str, typer.Option("--map", help="Map name, e.g. CityBlocks, LowTown, ForestPark.")],
+    port: Annotated[int, typer.Option("--port", min=1, max=65535, help="TCP port (AirSim's default 41451).")] = 41451,
+    host: Annotated[str, typer.Option("--host", help="Bind address; loopback unless you ask for another.")] = "127.0.0.1",
+    settings: Annotated[Optional[Path], typer.Option("--settings", help="AirSim settings.json for the camera table.")] = None,
+) -> None:
+    """Serve the embedded world over the AirSim msgpack-rpc protocol until interrupted."""
+    from aerialvla.sim.server import main_serve
+
+    try:
+        main_serve(map_name, port, host, settings)
+    except (AerialVLAError, KeyError, ValueError, OSError) as e:
+        fail(str(e))
 
 
 @app.command()

@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from pipeline.atomic import write_json_atomic
+from pipeline.atomic import remove_stale_temps, write_json_atomic
 from pipeline.ledger import build_ledger
 from pipeline.runner import StageReport, make_executor, run_stage, write_parquet_atomic
 from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Stage
@@ -29,6 +29,7 @@ def run_pipeline(stages: Sequence[Stage], ctx: RunContext, *, workers: int = 1, 
     """Run every stage (or just `only`, whose upstream must be complete), then, for a full run,
     write ledger.parquet and manifest.json under ctx.out_dir."""
     reports: list[StageReport] = []
+    remove_stale_temps(ctx.out_dir)  # a killed run's half-written files, wherever they were headed
     executor = make_executor(workers)
     try:
         for stage in stages:
@@ -75,6 +76,7 @@ def run_summary(ctx: RunContext, stages: Sequence[Stage], reports: Sequence[Stag
         "kept": status.count(KEPT),
         "dropped": status.count(DROPPED),
         "quarantined": status.count(QUARANTINED),
+        "trajectories": ledger.get_column("traj_id").n_unique(),  # those with at least one input frame
     }
     return manifest
 

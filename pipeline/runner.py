@@ -92,11 +92,15 @@ def _parquet_bytes(df: pl.DataFrame) -> bytes:
     return buf.getvalue()
 
 
+def _task_files_exist(stage: Stage, task: Task, ctx: RunContext) -> bool:
+    return ctx.part_path(stage.name, task.id).exists() and all(p.exists() for p in stage.outputs(task, ctx))
+
+
 def execute_task(stage: Stage, task: Task, ctx: RunContext, stage_fp: str) -> dict[str, Any]:
     """Run one task unless its sidecar says it is done; returns the sidecar."""
     fingerprint = stable_hash([stage_fp, task.key, stage.input_fingerprint(task, ctx)])
     side = read_sidecar(ctx, stage.name, task.id)
-    if side is not None and side.get("fingerprint") == fingerprint and ctx.part_path(stage.name, task.id).exists():
+    if side is not None and side.get("fingerprint") == fingerprint and _task_files_exist(stage, task, ctx):
         return side | {"skipped": True}
     result: TaskResult = stage.run(task, ctx)
     data = _parquet_bytes(result.part)
@@ -146,6 +150,7 @@ def run_stage(stage: Stage, ctx: RunContext, *, executor: Executor | None = None
             and done.get("fingerprint") == fp_hash
             and done.get("input_hash") == input_hash
             and manifest.get("task_ids") == [t.id for t in tasks]
+            and all(_task_files_exist(stage, t, ctx) for t in tasks)
         ):
             return StageReport(stage.name, True, len(tasks), 0, manifest)
         marker.unlink()

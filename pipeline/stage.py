@@ -80,6 +80,10 @@ class Stage:
 
         return "|".join(part_sha256(ctx, s, task.id) for s in self.upstream)
 
+    def outputs(self, task: Task, ctx: RunContext) -> list[Path]:
+        """Files the task writes besides its part; a task whose outputs are gone is re-run."""
+        return []
+
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         raise NotImplementedError
 

@@ -92,7 +92,7 @@ class GeofilterStage(TrajectoryStage):
         g = ctx.config["geofilter"]
         frames_in = json.loads((ctx.stage_dir("ingest") / "manifest.json").read_text())["counts"]["in"]
         return {"geofilter": {"candidates": cand, "dropped": drop, "evasions": evasion,
-                              "drop_percent_of_input": round(100.0 * drop / frames_in, 4) if frames_in else 0.0,
+                              "drop_percent_of_input": 100.0 * drop / frames_in if frames_in else 0.0,
                               "yaw_rate_eps_rad_s": g["yaw_rate_eps_rad_s"], "yaw_rate_eps_source": g["yaw_rate_eps_source"],
                               "depth_threshold_m": g["depth_threshold_m"], "bearing_threshold_deg": g["bearing_threshold_deg"],
                               "region": list(g["region"])}}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections import Counter
 import math
 import os
 from collections.abc import Mapping
@@ -218,7 +219,7 @@ def _pose_error(lt: tu.LogTick, tol: float) -> tuple[str, str] | None:
     if not all(math.isfinite(v) for v in lt.position):
         return "invalid_position", f"position {list(lt.position)} is not finite"
     if not all(math.isfinite(v) for v in lt.orientation):
-        return "zero_quaternion", f"orientation {list(lt.orientation)} is not finite"
+        return "invalid_quaternion", f"orientation {list(lt.orientation)} is not finite"
     n = quat_norm(lt.orientation)
     if n == 0.0:
         return "zero_quaternion", "orientation quaternion is all zeros"
@@ -293,6 +294,7 @@ def _ingest(traj_dir: Path, ctx: RunContext, task: Task, frames: dict[int, dict[
         r["next_frame"] = anchors[i + 1]["frame"] if i + 1 < len(anchors) else None
         r["anchors_after"] = len(anchors) - 1 - i
     kept = [r for r in rows if r["status"] == KEPT]
+    usable = len(kept)
     if len(kept) < 2:
         for r in kept:
             r |= {"status": QUARANTINED, "reason": "too_few_frames", "detail": f"only {len(kept)} usable image frame(s); at least 2 are needed"}
@@ -300,9 +302,14 @@ def _ingest(traj_dir: Path, ctx: RunContext, task: Task, frames: dict[int, dict[
     common = {"target_x": target[0], "target_y": target[1], "target_z": target[2], "object_name": object_name,
               "description": descriptions[d_index], "description_index": d_index, "gt_path_length_m": gt_len, "difficulty": difficulty}
     rows = [r | common for r in rows]
-    status = KEPT if kept else QUARANTINED
-    reason = None if kept else "too_few_frames"
-    traj = _traj_fields(status, reason, None if kept else "fewer than 2 usable image frames", len(rows), len(kept),
+    status, reason, detail = KEPT, None, None
+    if not kept:
+        status, reason, detail = QUARANTINED, "too_few_frames", "fewer than 2 usable image frames"
+        causes = Counter(r["reason"] for r in rows)
+        if usable == 0 and causes:  # nothing usable at all: name the input error, not its consequence
+            reason = min(causes, key=lambda c: (-causes[c], c))
+            detail = "every image frame is quarantined: " + ", ".join(f"{c} {n}" for c, n in sorted(causes.items()))
+    traj = _traj_fields(status, reason, detail, len(rows), len(kept),
                         difficulty=difficulty, gt_path_length_m=gt_len, object_name=object_name, description=descriptions[d_index])
     return rows, traj
 

@@ -99,6 +99,9 @@ class ShardsStage(Stage):
                 tasks.append(_shard_task(split, index, segments, mcap))
         return tasks
 
+    def outputs(self, task: Task, ctx: RunContext) -> list[Path]:
+        return [ctx.out_dir / task.payload[fmt] for fmt in ("parquet", "mcap") if task.payload.get(fmt)]
+
     def input_fingerprint(self, task: Task, ctx: RunContext) -> str:
         parts = [part_sha256(ctx, s, seg[0]) for seg in task.payload["segments"] for s in READS]
         return stable_hash([parts, dict(task.payload)])
@@ -121,7 +124,7 @@ class ShardsStage(Stage):
             write_atomic(ctx.out_dir / p["mcap"], write_mcap)
         out = table.select("traj_id", "frame").with_columns(
             shard=pl.lit(p["parquet"]), status=pl.lit(KEPT), reason=pl.lit(None, pl.String), detail=pl.lit(None, pl.String))
-        return TaskResult(out, {"split": p["split"], "rows": table.height})
+        return TaskResult(out, {"split": p["split"], "rows": table.height, "trajectories": sorted(set(table["traj_id"].to_list()))})
 
     def finalize(self, ctx: RunContext, tasks: list[Task], summaries: list[dict[str, Any]]) -> dict[str, Any]:
         records, wanted = [], set()
@@ -136,11 +139,12 @@ class ShardsStage(Stage):
             for f in root.rglob("shard-*"):
                 if f not in wanted:
                     f.unlink()
-        splits: dict[str, dict[str, int]] = {}
-        for s in summaries:
-            d = splits.setdefault(s["split"], {"shards": 0, "frames": 0})
-            d["shards"] += 1
-            d["frames"] += s["rows"]
+        frames: dict[str, int] = {}
+        trajs: dict[str, set[str]] = {}
+        for s in summaries:  # a trajectory can span two shards: count it once
+            frames[s["split"]] = frames.get(s["split"], 0) + s["rows"]
+            trajs.setdefault(s["split"], set()).update(s["trajectories"])
+        splits = {k: {"trajectories": len(trajs[k]), "frames": frames[k]} for k in sorted(frames)}
         return {"shards": records, "splits": splits}
 
 

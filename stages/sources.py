@@ -62,7 +62,9 @@ def plan_sources(ctx: RunContext) -> list[Task]:
 
 def check_source(root: Path) -> None:
     """Fail early, with one clear line, when the source cannot be a TravelUAV-layout folder."""
-    if not root.is_dir():
+    if not root.exists():
         raise LayoutError(f"source folder {root} does not exist")
+    if not root.is_dir():
+        raise LayoutError(f"source {root} is a file; give the folder holding the <Map>/<uuid>/ folders")
     if not any(True for _ in tu.discover_trajectories(root)):
         raise LayoutError(f"source folder {root} holds no <Map>/<uuid>/ trajectory folders (expected the TravelUAV layout)")

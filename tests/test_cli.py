@@ -1,0 +1,270 @@
+"""The `aerialvla-data` command line on a small dataset: exit codes and what it prints.
+
+Expected failures exit 2 with one `error: ...` line and no traceback; `validate` exits 1 on a
+mismatch and names the file.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from factory import write_trajectory
+from typer.testing import CliRunner
+
+from aerialvla.cli import app
+
+CONFIG = {"ingest": {"image_size": [64, 64]}, "mosaic": {"size": 56}, "shards": {"frames_per_shard": 8}}
+WIDE = {"COLUMNS": "250", "TERM": "dumb", "NO_COLOR": "1"}  # help text unwrapped and uncoloured
+
+
+def invoke(*args: str):
+    return CliRunner().invoke(app, [str(a) for a in args], env=WIDE)
+
+
+def dataset(root: Path) -> None:
+    write_trajectory(root, "MapA", "ahead")  # kept
+    write_trajectory(root, "MapA", "clear", target=(5.0, 80.0, 0.0))  # 6 dropped lateral_clear
+    write_trajectory(root, "MapA", "near", target=(5.0, -80.0, 0.0), left_depth_m=10.0)  # 6 evasions
+    broken = write_trajectory(root, "MapB", "broken")
+    (broken / "frontcamera" / "000010.png").write_bytes(b"")  # 1 quarantined (bad_image)
+
+
+@pytest.fixture(scope="module")
+def curated(tmp_path_factory) -> dict:
+    base = tmp_path_factory.mktemp("cli")
+    src, out, cards, cfg = base / "flights", base / "run", base / "cards", base / "cfg.json"
+    dataset(src)
+    cfg.write_text(json.dumps(CONFIG))
+    result = invoke("curate", "--source", src, "--out", out, "--config", cfg, "--card-dir", cards, "--workers", "1", "--quiet")
+    return {"base": base, "src": src, "out": out, "cards": cards, "cfg": cfg, "result": result}
+
+
+def one_error_line(result, *needles: str) -> str:
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]
+
+
+def test_curate_exits_0_and_prints_the_totals(curated) -> None:
+    r = curated["result"]
+    assert r.exit_code == 0, r.output
+    lines = r.stderr.splitlines()
+    assert "frames in 24: kept 17, dropped 6 (geofilter 25.00% of input, 6 evasions kept), quarantined 1" in lines
+    assert lines[0] == f"curating {curated['src']} -> {curated['out']} (preset paper, 1 worker(s))"
+    assert [ln.split()[0] for ln in lines[1:7]] == ["ingest", "mosaic", "hints", "geofilter", "binning", "shards"]
+    assert "out: bad_image 1" in lines[1] and "out: lateral_clear 6" in lines[4]
+    assert lines[-1].startswith(f"shards: 6 files in {curated['out'] / 'shards'}; ledger {curated['out'] / 'ledger.parquet'}; data card ")
+    assert (curated["cards"] / "flights" / "README.md").is_file()
+    manifest = json.loads((curated["out"] / "manifest.json").read_text())
+    assert manifest["dataset"] == {"name": "flights", "source": str(curated["src"])}
+    t = manifest["totals"]
+    assert (t["frames_in"], t["kept"], t["dropped"], t["quarantined"]) == (24, 17, 6, 1)
+
+
+def test_curate_again_skips_everything(curated) -> None:
+    c = curated
+    r = invoke("curate", "--source", c["src"], "--out", c["out"], "--config", c["cfg"], "--card-dir", c["cards"], "--workers", "1", "--quiet")
+    assert r.exit_code == 0, r.output
+    stage_lines = r.stderr.splitlines()[1:7]
+    assert stage_lines[0].endswith("(0/4 tasks run)")
+    assert all(ln.endswith("(up to date, skipped)") for ln in stage_lines[1:]), stage_lines
+
+
+def test_manifest_follows_the_run_contract(curated) -> None:
+    """The keys and shapes tmp/briefs/run_contract.md promises the audit and format helpers."""
+    import pyarrow.parquet as pq
+
+    out = curated["out"]
+    m = json.loads((out / "manifest.json").read_text())
+    assert set(m["toolkit"]) == {"name", "version", "code_version"} and m["toolkit"]["name"] == "aerialvla-data"
+    assert m["preset"] == "paper" and isinstance(m["config_hash"], str) and m["config"]["preset"] == "paper"
+    assert list(m["stages"]) == sorted(["ingest", "mosaic", "hints", "geofilter", "binning", "shards"])
+    for stage in m["stages"].values():
+        assert set(stage) == {"counts", "config_hash", "input_hash", "code_version"}
+        assert set(stage["counts"]) == {"in", "kept", "dropped", "quarantined"}
+    assert set(m["bins"]) == {"dx", "dz", "dpsi"} and all(len(v) == 99 for v in m["bins"].values())
+    assert sum(m["bins"]["dx"]) == 17
+    assert set(m["clips"]) == {"dx", "dz", "dpsi"} and all(set(v) == {"low", "high"} for v in m["clips"].values())
+    assert {"candidates", "dropped", "evasions", "drop_percent_of_input", "yaw_rate_eps_rad_s", "depth_threshold_m",
+            "region"} <= set(m["geofilter"])
+    assert m["land_frames"] == 3
+    assert sum(m["hints"].values()) == 23
+    for rec in m["shards"]:
+        assert set(rec) == {"path", "format", "split", "rows", "sha256", "bytes"}
+    assert [r["rows"] for r in m["shards"]] == [8, 8, 8, 8, 1, 1]
+    assert sum(pq.ParquetFile(out / r["path"]).metadata.num_rows for r in m["shards"] if r["format"] == "parquet") == 17
+
+
+def test_manifest_totals_count_trajectories(curated) -> None:
+    m = json.loads((curated["out"] / "manifest.json").read_text())
+    assert m["totals"] == {"frames_in": 24, "kept": 17, "dropped": 6, "quarantined": 1, "trajectories": 4}
+
+
+def test_manifest_splits_count_trajectories_and_frames(curated) -> None:
+    import pyarrow.parquet as pq
+
+    out = curated["out"]
+    m = json.loads((out / "manifest.json").read_text())
+    in_shards = {t for r in m["shards"] if r["format"] == "parquet"
+                 for t in pq.read_table(out / r["path"], columns=["traj_id"]).column("traj_id").to_pylist()}
+    assert len(in_shards) == 3  # MapA/clear lost every frame to the filter
+    assert m["splits"] == {"train": {"trajectories": 3, "frames": 17}}
+
+
+def test_ledger_and_trajectories_follow_the_run_contract(curated) -> None:
+    import polars as pl
+
+    ledger = pl.read_parquet(curated["out"] / "ledger.parquet")
+    assert dict(ledger.schema) == {
+        "traj_id": pl.String, "map": pl.String, "uuid": pl.String, "frame": pl.Int64, "status": pl.String, "stage": pl.String,
+        "reason": pl.String, "detail": pl.String, "bearing_deg": pl.Float64, "hint": pl.String, "yaw_rate": pl.Float64,
+        "candidate": pl.Boolean, "side": pl.String, "min_lateral_depth_m": pl.Float64, "evasion": pl.Boolean,
+        "split": pl.String, "shard": pl.String}
+    assert ledger.height == 24
+    trajectories = pl.read_parquet(curated["out"] / "trajectories.parquet")
+    assert {"status", "reason", "n_frames", "split", "difficulty", "gt_path_length_m", "map", "uuid", "traj_id"} <= set(trajectories.columns)
+    assert trajectories.get_column("traj_id").to_list() == ["MapA/ahead", "MapA/clear", "MapA/near", "MapB/broken"]
+
+
+def test_validate_ok(curated) -> None:
+    r = invoke("validate", curated["out"])
+    assert r.exit_code == 0, r.output
+    assert r.stdout == f"ok: 6 shard(s) re-hashed, 17 kept frames reconciled in {curated['out']}\n"
+
+
+@pytest.mark.parametrize("shard", ["shards/parquet/train/shard-00001.parquet", "shards/mcap/train/shard-00002.mcap"])
+def test_validate_names_a_corrupted_shard(curated, tmp_path: Path, shard: str) -> None:
+    run = tmp_path / "run"
+    shutil.copytree(curated["out"], run)
+    path = run / shard
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    r = invoke("validate", run)
+    assert r.exit_code == 1
+    fails = [ln for ln in r.stderr.splitlines() if ln.startswith("FAIL ")]
+    assert len(fails) == 1 and fails[0].startswith(f"FAIL {shard}: sha256 "), r.stderr
+    assert r.stderr.splitlines()[-1] == f"1 problem(s) in {run}"
+
+
+def test_validate_of_a_folder_that_is_no_run(tmp_path: Path) -> None:
+    r = invoke("validate", tmp_path)
+    assert r.exit_code == 1
+    assert f"{tmp_path / 'manifest.json'} is missing" in r.stderr
+
+
+def test_stage_before_its_upstream_exits_2_naming_it(curated, tmp_path: Path) -> None:
+    r = invoke("stage", "mosaic", "--source", curated["src"], "--out", tmp_path / "fresh", "--config", curated["cfg"], "--quiet")
+    one_error_line(r, "'mosaic'", "'ingest'")
+
+
+def test_stage_ingest_alone_then_mosaic(curated, tmp_path: Path) -> None:
+    out = tmp_path / "staged"
+    common = ["--source", curated["src"], "--out", out, "--config", curated["cfg"], "--workers", "1", "--quiet"]
+    assert invoke("stage", "ingest", *common).exit_code == 0
+    assert (out / "stages" / "ingest" / "_SUCCESS").is_file()
+    r = invoke("stage", "mosaic", *common)
+    assert r.exit_code == 0, r.output
+    assert (out / "stages" / "mosaic" / "_SUCCESS").is_file() and not (out / "manifest.json").exists()
+
+
+def test_curate_missing_source_exits_2_with_one_line(tmp_path: Path) -> None:
+    r = invoke("curate", "--source", "/nonexistent", "--out", tmp_path / "o", "--card-dir", tmp_path / "c", "--quiet")
+    one_error_line(r, "/nonexistent", "does not exist")
+    assert not (tmp_path / "o").exists()
+
+
+def test_curate_missing_splits_folder_exits_2(curated, tmp_path: Path) -> None:
+    r = invoke("curate", "--source", curated["src"], "--out", tmp_path / "o", "--splits", tmp_path / "nosplits",
+               "--card-dir", tmp_path / "c", "--quiet")
+    one_error_line(r, "splits folder", "does not exist")
+
+
+@pytest.mark.parametrize("command", ["card", "viz"])
+def test_commands_reading_a_run_exit_2_on_a_folder_that_is_no_run(tmp_path: Path, command: str) -> None:
+    one_error_line(invoke(command, tmp_path), "manifest.json")
+
+
+def test_curate_source_without_trajectories_exits_2(tmp_path: Path) -> None:
+    (tmp_path / "empty" / "MapA").mkdir(parents=True)
+    r = invoke("curate", "--source", tmp_path / "empty", "--out", tmp_path / "o", "--card-dir", tmp_path / "c", "--quiet")
+    one_error_line(r, "no <Map>/<uuid>/ trajectory folders")
+
+
+@pytest.mark.parametrize("config, needles", [
+    ({"bogus": 1}, ["unknown config key 'bogus'"]),
+    ({"shards": {"frames_per_shard": 8, "bogus": True}}, ["unknown config key 'shards.bogus'"]),
+    ({"shards": {"frames_per_shard": 0}}, ["shards.frames_per_shard must be a positive integer"]),
+    ({"preset": "nope"}, ["unknown preset 'nope'"]),
+    ({"geofilter": {"region": [0.5, 0.5, 0.0, 1.0]}}, ["geofilter.region"]),
+])
+def test_bad_config_exits_2_with_one_line(curated, tmp_path: Path, config: dict, needles: list[str]) -> None:
+    cfg = tmp_path / "bad.json"
+    cfg.write_text(json.dumps(config))
+    r = invoke("curate", "--source", curated["src"], "--out", tmp_path / "o", "--config", cfg, "--card-dir", tmp_path / "c", "--quiet")
+    one_error_line(r, *needles)
+
+
+def test_unparsable_config_exits_2(curated, tmp_path: Path) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[shards\nframes_per_shard = 8\n")
+    r = invoke("curate", "--source", curated["src"], "--out", tmp_path / "o", "--config", cfg, "--card-dir", tmp_path / "c", "--quiet")
+    one_error_line(r, "does not parse")
+    r = invoke("curate", "--source", curated["src"], "--out", tmp_path / "o", "--config", tmp_path / "missing.toml",
+               "--card-dir", tmp_path / "c", "--quiet")
+    one_error_line(r, "cannot read config")
+
+
+def test_inspect_produced_shards(curated) -> None:
+    out = curated["out"]
+    for shard, needle in (("shards/mcap/train/shard-00000.mcap", "/camera/mosaic"), ("shards/parquet/train/shard-00000.parquet", "action_text")):
+        r = invoke("inspect", out / shard)
+        assert r.exit_code == 0, r.output
+        assert needle in r.stdout
+        r = invoke("inspect", out / shard, "--frame", "0", "--json")
+        assert r.exit_code == 0, r.output
+        frame = json.loads(r.stdout)
+        assert (frame["frame"], frame["frames"], frame["labels"]["traj_id"]) == (0, 8, "MapA/ahead")
+
+
+def test_inspect_missing_file_exits_2(tmp_path: Path) -> None:
+    one_error_line(invoke("inspect", tmp_path / "nope.mcap"), "no such file")
+
+
+HELP = {
+    ("curate",): ["--source", "--out", "--config", "--preset", "--workers", "--splits", "--spawn-areas", "--card-dir", "--quiet"],
+    ("validate",): ["RUN"],
+    ("inspect",): ["FILE", "--frame", "--export", "--json"],
+    ("viz",): ["RUN", "--out", "--max-frames"],
+    ("card",): ["RUN", "--card-dir"],
+    ("version",): [],
+    ("stage",): ["ingest", "mosaic", "hints", "geofilter", "binning", "shards"],
+    **{("stage", s): ["--source", "--out", "--config", "--preset", "--workers", "--splits", "--spawn-areas", "--quiet"]
+       for s in ("ingest", "mosaic", "hints", "geofilter", "binning", "shards")},
+}
+
+
+@pytest.mark.parametrize("command", list(HELP), ids=" ".join)
+def test_help(command: tuple[str, ...]) -> None:
+    r = invoke(*command, "--help")
+    assert r.exit_code == 0, r.output
+    usage = next(ln for ln in r.stdout.splitlines() if "Usage:" in ln)
+    for option in HELP[command]:
+        if option.isupper():  # an argument: named in the usage line (typer's casing varies)
+            assert option.lower() in usage.lower(), (command, usage)
+        else:
+            assert option in r.stdout, (command, option)
+
+
+def test_top_level_help_lists_every_command() -> None:
+    r = invoke("--help")
+    assert r.exit_code == 0
+    for command in ("curate", "inspect", "validate", "viz", "card", "version", "stage"):
+        assert command in r.stdout
