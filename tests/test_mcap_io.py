@@ -91,11 +91,13 @@ def test_labels_and_frames_read_back(shard: Path, rows: list[dict]) -> None:
     labels = list(iter_mcap_labels(shard))
     assert labels == [labels_from_row(r) for r in rows]
     schema = LABELS_JSON_SCHEMA
-    json_type = {"string": str, "integer": int, "number": float, "boolean": bool, "array": list}
+    json_type = {"string": str, "integer": int, "number": float, "boolean": bool, "array": list, "null": type(None)}
     for record in labels:
         assert list(record) == schema["required"]
         for key, value in record.items():
-            assert isinstance(value, json_type[schema["properties"][key]["type"]]), key
+            declared = schema["properties"][key]["type"]
+            types = tuple(json_type[t] for t in (declared if isinstance(declared, list) else [declared]))
+            assert isinstance(value, types), key
     image, frame_labels = read_mcap_frame(shard, 7)
     assert image == rows[7]["image"]
     assert frame_labels == labels_from_row(rows[7])

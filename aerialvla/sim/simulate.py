@@ -1,0 +1,292 @@
+"""Record expert episodes in the embedded world, in the TravelUAV layout, with split files.
+
+`episodes` counts episodes PER MAP. Episode `index` of a map is seeded from (seed, map, index)
+only, so the output does not depend on `workers` or on which episodes ran before; its folder is
+`<out>/<map>/<uuid>` with the uuid derived from the same triple. An attempt whose expert fails (no
+path, collision, landing more than 20 m from the target) is not written: it is reported and the
+episode is retried with the next attempt seed (seed, map, index, attempt + 1), up to MAX_ATTEMPTS.
+Episodes already present are skipped (resume); the split files always cover every requested
+episode that exists.
+
+Splits: every episode on a map of the held-out style (UNSEEN_MAP_STYLE, the park: TravelUAV holds
+out ModularPark) is test_unseen_map; elsewhere episode index i is test_seen when i % 8 == 2,
+test_unseen_object when i % 8 == 5 (its target drawn from UNSEEN_OBJECT_CATEGORIES, which no other
+split uses as target), train otherwise. test_unseen is the union of the two unseen splits, as the
+benchmark's unseen_valset.json.
+
+Each episode spawns its own target (with two distractors, `catalogue.place_targets`) into a copy
+of the map's world; mark.json names it "target_<category>_<colour>_NN", which is what a
+closed-loop evaluation needs to spawn it again (server asset "<colour>_<category>").
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import math
+import multiprocessing
+import sys
+import time
+import uuid as uuidlib
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from aerialvla.sim.catalogue import CATALOGUE, place_targets
+from aerialvla.sim.expert import (
+    CLEARANCE_M,
+    COLUMN_CLEARANCE_M,
+    GRID_RES_M,
+    Pilot,
+    PilotProfile,
+    city_altitude_cap,
+)
+from aerialvla.sim.maps import DEFAULT_MAPS, build_world, style_of
+from aerialvla.sim.planner import endpoint_free
+from aerialvla.sim.recorder import EpisodeResult, EpisodeSpec, record_episode
+from aerialvla.sim.world import World
+from aerialvla.traveluav import CAMERAS, list_ticks, write_split_files
+
+MAX_ATTEMPTS = 8
+UNSEEN_MAP_STYLE = "park"
+# One vehicle, one structure, one animal; all placed in every map style.
+UNSEEN_OBJECT_CATEGORIES = ("motorcycle", "kiosk", "dog")
+SPLIT_CYCLE = 8
+_SEEN_AT, _UNSEEN_OBJECT_AT = 2, 5
+SPLITS = ("train", "test_seen", "test_unseen_object", "test_unseen_map")
+
+LANDING_RING_M = (2.0, 6.0)  # landing spot distance beyond the target's footprint radius
+EDGE_MARGIN_M = 15.0  # starts and landing spots stay this far inside the map
+_ANGLES_PER_DISTANCE = 20
+
+DEFAULT_SEED = 20240607
+DEFAULT_EPISODES = 8  # per map, for default_recording
+
+
+@dataclass(frozen=True)
+class EpisodeProfile:
+    """What episodes are drawn from: start distance from the target and the pilot's ranges."""
+
+    start_distance: tuple[float, float] = (60.0, 300.0)
+    pilot: PilotProfile = field(default_factory=PilotProfile)
+
+
+# Short episodes for the default recording (`make curate` with no arguments must stay quick):
+# starts 20-35 m from the target, brisk climbs and descents, about 40 image frames per trajectory.
+# Cruise at 14-20 m: a side view's lowest ray sees the ground at 1.41 x altitude, so below 14 m
+# every side view is within 20 m and the geometry filter could never drop a frame.
+QUICK_PROFILE = EpisodeProfile(
+    start_distance=(20.0, 35.0),
+    pilot=PilotProfile(speed=(5.0, 8.0), altitude=(14.0, 20.0), climb_rate=(3.0, 4.0), descent_rate=(3.0, 4.0),
+                       reaction_delay=(0.5, 2.0), hover=(0.2, 0.5), ceiling=30.0),
+)
+
+
+def episode_uuid(seed: int, map_name: str, index: int) -> str:
+    digest = hashlib.sha256(f"aerialvla-sim/{seed}/{map_name}/{index}".encode()).digest()
+    return str(uuidlib.UUID(bytes=digest[:16], version=4))
+
+
+def episode_rng(seed: int, map_name: str, index: int, attempt: int) -> np.random.Generator:
+    digest = hashlib.sha256(f"aerialvla-sim/{seed}/{map_name}/{index}/{attempt}".encode()).digest()
+    return np.random.default_rng(int.from_bytes(digest[:16], "little"))
+
+
+def split_of(map_name: str, index: int) -> str:
+    if style_of(map_name) == UNSEEN_MAP_STYLE:
+        return "test_unseen_map"
+    r = index % SPLIT_CYCLE
+    return "test_seen" if r == _SEEN_AT else "test_unseen_object" if r == _UNSEEN_OBJECT_AT else "train"
+
+
+def target_categories(split: str, style: str) -> list[str]:
+    held_out = split == "test_unseen_object"
+    return [c for c, cat in CATALOGUE.items() if (c in UNSEEN_OBJECT_CATEGORIES) == held_out and style in cat.styles]
+
+
+@lru_cache(maxsize=8)
+def _map_world(map_name: str) -> World:
+    return build_world(map_name)
+
+
+class EpisodeSetupError(RuntimeError):
+    """The drawn episode has no target spot, landing spot or start."""
+
+
+def _ground_spot(world: World, rng: np.random.Generator, centre: np.ndarray, ring: tuple[float, float],
+                 altitude: float, what: str, tries: int = 200) -> np.ndarray:
+    """A ground point `ring` metres from `centre`, inside the map, from which the expert can climb
+    to (or descend from) `altitude` (see `planner.endpoint_free`)."""
+    edge = world.half_extent - EDGE_MARGIN_M
+    for k in range(tries):
+        if k % _ANGLES_PER_DISTANCE == 0:  # several directions per distance: far starts stay as likely as near ones
+            r = rng.uniform(*ring)
+        a = rng.uniform(-math.pi, math.pi)
+        p = centre[:2] + r * np.array([math.cos(a), math.sin(a)])
+        if np.all(np.abs(p) <= edge) and endpoint_free(world, p, altitude=altitude, clearance=CLEARANCE_M,
+                                                       column_clearance=COLUMN_CLEARANCE_M, grid_res=GRID_RES_M):
+            return np.array([p[0], p[1], 0.0])
+    raise EpisodeSetupError(f"no free {what} in {tries} draws")
+
+
+def draw_episode(world: World, map_name: str, seed: int, index: int, attempt: int, profile: EpisodeProfile,
+                 rng: np.random.Generator) -> EpisodeSpec:
+    """Spawn the episode's target into `world` (a copy owned by the episode) and draw the rest."""
+    split = split_of(map_name, index)
+    try:
+        (target,) = place_targets(world, rng, 1, categories=target_categories(split, world.style))
+    except ValueError as e:
+        raise EpisodeSetupError(str(e)) from None
+    centre = np.asarray(target.position, dtype=np.float64)
+    pilot = Pilot.draw(profile.pilot, rng, altitude_cap=city_altitude_cap(world, centre))
+    r_obj = CATALOGUE[target.category].radius
+    ring = (r_obj + LANDING_RING_M[0], r_obj + LANDING_RING_M[1])
+    spot = _ground_spot(world, rng, centre, ring, pilot.altitude, "landing spot")
+    start = _ground_spot(world, rng, centre, profile.start_distance, pilot.altitude, "start")
+    return EpisodeSpec(
+        map_name=map_name, index=index, attempt=attempt, uuid=episode_uuid(seed, map_name, index), split=split,
+        target=target, start=tuple(start), start_yaw=float(rng.uniform(-math.pi, math.pi)),
+        landing_spot=tuple(spot), pilot=pilot,
+    )
+
+
+def prepare_attempt(map_name: str, seed: int, index: int, attempt: int,
+                    profile: EpisodeProfile) -> tuple[World, EpisodeSpec, np.random.Generator]:
+    """The attempt's own world (the map plus its target and distractors), its spec, and the rng
+    the flight goes on drawing from. Raises EpisodeSetupError."""
+    rng = episode_rng(seed, map_name, index, attempt)
+    world = copy.deepcopy(_map_world(map_name))
+    return world, draw_episode(world, map_name, seed, index, attempt, profile, rng), rng
+
+
+def setup_failure(map_name: str, seed: int, index: int, attempt: int, reason: str) -> EpisodeResult:
+    return EpisodeResult(map_name=map_name, index=index, attempt=attempt, uuid=episode_uuid(seed, map_name, index),
+                         split=split_of(map_name, index), ok=False, reason=reason, object_name="", category="",
+                         landing_error_m=None, path_length_m=None, n_ticks=0, n_image_frames=0)
+
+
+def run_episode(out_dir: Path, map_name: str, seed: int, index: int,
+                profile: EpisodeProfile) -> tuple[EpisodeResult | None, list[EpisodeResult]]:
+    """Attempts 0, 1, ... of one episode until one is written: (that result or None, the failures)."""
+    failures = []
+    for attempt in range(MAX_ATTEMPTS):
+        try:
+            world, spec, rng = prepare_attempt(map_name, seed, index, attempt, profile)
+        except EpisodeSetupError as e:
+            failures.append(setup_failure(map_name, seed, index, attempt, str(e)))
+            continue
+        result = record_episode(world, spec, out_dir, rng)
+        if result.ok:
+            return result, failures
+        failures.append(result)
+    return None, failures
+
+
+@dataclass
+class SimulationReport:
+    out_dir: Path
+    requested: int
+    written: list[EpisodeResult]  # flown and written by this run
+    present: list[tuple[str, int, str]]  # (map, index, uuid) found already written (resume)
+    failures: list[EpisodeResult]  # attempts not written, with their reasons
+    missing: list[tuple[str, int]]  # episodes that ran out of attempts
+    splits: dict[str, list[tuple[str, int]]]  # split -> [(map/uuid, n_image_frames)]
+    wall_s: float
+
+    @property
+    def landing_errors(self) -> list[float]:
+        return [r.landing_error_m for r in self.written if r.landing_error_m is not None]
+
+    def summary(self) -> str:
+        errs = np.array(self.landing_errors)
+        lines = [f"{len(self.written)} written, {len(self.present)} already present, {len(self.missing)} missing "
+                 f"of {self.requested} requested; {len(self.failures)} failed attempts; {self.wall_s:.1f} s"]
+        if errs.size:
+            lines.append(f"landing error m: median {np.median(errs):.2f}, max {errs.max():.2f}")
+        lines.append("splits: " + ", ".join(f"{k} {len(v)}" for k, v in self.splits.items()))
+        for f in self.failures:
+            lines.append(f"  failed {f.map_name}#{f.index} attempt {f.attempt}: {f.reason}")
+        return "\n".join(lines)
+
+
+def _image_frames(traj_dir: Path) -> int:
+    return len(list_ticks(traj_dir / CAMERAS[0], ".png"))
+
+
+def simulate(
+    out_dir: Path,
+    maps: Sequence[str] = DEFAULT_MAPS,
+    episodes: int = DEFAULT_EPISODES,
+    seed: int = DEFAULT_SEED,
+    workers: int = 1,
+    progress: bool = True,
+    *,
+    profile: EpisodeProfile = EpisodeProfile(),
+) -> SimulationReport:
+    """Record `episodes` episodes per map into `out_dir` (resuming), then write the split files."""
+    t0 = time.monotonic()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for m in maps:
+        style_of(m)  # unknown map names fail here, before any work
+    todo: list[tuple[str, int, str]] = []
+    present: list[tuple[str, int, str]] = []
+    for m in maps:
+        for i in range(episodes):
+            uid = episode_uuid(seed, m, i)
+            (present if (out_dir / m / uid).is_dir() else todo).append((m, i, uid))
+    results: dict[tuple[str, int], EpisodeResult] = {}
+    failures: list[EpisodeResult] = []
+    bar = tqdm(total=len(todo), desc="simulate", unit="episode", disable=not progress, file=sys.stderr)
+    if workers <= 1:
+        for m, i, _ in todo:
+            result, failed = run_episode(out_dir, m, seed, i, profile)
+            _collect(results, failures, (m, i), result, failed, bar)
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {pool.submit(run_episode, out_dir, m, seed, i, profile): (m, i) for m, i, _ in todo}
+            for fut in as_completed(futures):
+                _collect(results, failures, futures[fut], *fut.result(), bar)
+    bar.close()
+    failures.sort(key=lambda r: (list(maps).index(r.map_name), r.index, r.attempt))
+    splits: dict[str, list[tuple[str, int]]] = {s: [] for s in (*SPLITS, "test_unseen")}
+    missing = []
+    for m in maps:
+        for i in range(episodes):
+            uid = episode_uuid(seed, m, i)
+            traj = out_dir / m / uid
+            if not traj.is_dir():
+                missing.append((m, i))
+                continue
+            split = split_of(m, i)
+            entry = (f"{m}/{uid}", _image_frames(traj))
+            splits[split].append(entry)
+            if split.startswith("test_unseen_"):
+                splits["test_unseen"].append(entry)
+    write_split_files(out_dir, splits)
+    written = [results[k] for k in sorted(results, key=lambda k: (list(maps).index(k[0]), k[1]))]
+    return SimulationReport(out_dir=out_dir, requested=len(maps) * episodes, written=written,
+                            present=present, failures=failures, missing=missing,
+                            splits=splits, wall_s=time.monotonic() - t0)
+
+
+def _collect(results: dict[tuple[str, int], EpisodeResult], failures: list[EpisodeResult], key: tuple[str, int],
+             result: EpisodeResult | None, failed: list[EpisodeResult], bar: tqdm) -> None:
+    failures.extend(failed)
+    if result is not None:
+        results[key] = result
+    bar.update(1)
+
+
+def default_recording(out_dir: Path, *, progress: bool = True, workers: int = 2) -> Path:
+    """The fixed seeded recording `make curate` uses with no arguments: the three default maps,
+    DEFAULT_EPISODES short episodes each (QUICK_PROFILE). Simulated on first use, reused after."""
+    simulate(out_dir, DEFAULT_MAPS, DEFAULT_EPISODES, DEFAULT_SEED, workers, progress, profile=QUICK_PROFILE)
+    return Path(out_dir)
+

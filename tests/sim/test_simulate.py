@@ -1,0 +1,153 @@
+import hashlib
+import json
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aerialvla import traveluav as tu
+from aerialvla.sim import simulate as sim
+from aerialvla.sim.catalogue import CATALOGUE
+from aerialvla.sim.expert import PilotProfile
+from aerialvla.sim.maps import DEFAULT_MAPS
+from aerialvla.sim.recorder import EpisodeResult, fly_episode
+
+# Tiny episodes (starts 20-25 m from the target, 10 m altitude) keep the recording tests fast.
+TINY = sim.EpisodeProfile(
+    start_distance=(20.0, 25.0),
+    pilot=PilotProfile(speed=(6.0, 8.0), altitude=(10.0, 11.0), climb_rate=(3.0, 3.0), descent_rate=(3.0, 3.0),
+                       reaction_delay=(0.5, 1.0), hover=(0.3, 0.3), ceiling=11.0),
+)
+
+
+def tree_hashes(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_one_episode_is_written_in_the_traveluav_layout(tmp_path):
+    report = sim.simulate(tmp_path, ["CityBlocks"], 1, 5, 1, progress=False, profile=TINY)
+    assert report.failures == [] and report.missing == [] and len(report.written) == 1
+    r = report.written[0]
+    uid = sim.episode_uuid(5, "CityBlocks", 0)
+    assert r.uuid == uid and uuid.UUID(uid).version == 4
+    traj = tmp_path / "CityBlocks" / uid
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["CityBlocks", *sorted(tu.SPLIT_FILES.values())]
+    logs = sorted(tu.list_ticks(traj / "log", ".json"))
+    assert logs == list(range(r.n_ticks)) and r.n_ticks % 5 == 1  # 0..N-1, ending on an image tick
+    images = list(range(0, r.n_ticks, 5))
+    assert len(images) == r.n_image_frames
+    for cam in tu.CAMERAS:
+        assert sorted(tu.list_ticks(traj / cam, ".png")) == images
+        assert sorted(tu.list_ticks(traj / tu.depth_dir(cam), ".png")) == images
+        assert tu.read_png_header(traj / cam / "000000.png") == tu.PngHeader(256, 256, 3, 8)
+        assert tu.read_png_header(traj / tu.depth_dir(cam) / "000005.png") == tu.PngHeader(256, 256, 1, 8)
+    rec = tu.read_json(traj / "log" / f"{r.n_ticks - 1:06d}.json")
+    state = rec["sensors"]["state"]
+    assert rec["frame"] == r.n_ticks - 1 and state["timestamp"] == (r.n_ticks - 1) * 100_000_000
+    assert state["collision"] == {"has_collided": False, "object_name": ""}
+    assert set(rec["sensors"]["imu"]) == {"time_stamp", "rotation", "orientation", "linear_acceleration",
+                                          "angular_velocity"}
+    name, target = tu.read_mark_target(traj)
+    assert name == r.object_name and name.startswith(f"target_{r.category}_")
+    assert np.linalg.norm(np.subtract(state["position"], target)) == pytest.approx(r.landing_error_m)
+    assert r.landing_error_m <= 20.0
+    descriptions = tu.read_descriptions(traj)
+    assert len(descriptions) == 4 and all(CATALOGUE[r.category].nouns[0] in d or CATALOGUE[r.category].nouns[1] in d
+                                          for d in descriptions)
+    # Index 0 is train; one entry per image frame, 1-based.
+    train = json.loads((tmp_path / "trainset.json").read_text())
+    assert train == [{"json": f"CityBlocks/{uid}/merged_data.json", "frame": k} for k in range(1, len(images) + 1)]
+    for split in ("seen_valset.json", "unseen_valset.json", "unseen_object_valset.json", "unseen_map_valset.json"):
+        assert json.loads((tmp_path / split).read_text()) == []
+    assert not any(p.name.startswith(".tmp-") for p in tmp_path.iterdir())
+
+    # Resume: nothing is flown again and not a byte changes.
+    before = tree_hashes(tmp_path)
+    again = sim.simulate(tmp_path, ["CityBlocks"], 1, 5, 1, progress=False, profile=TINY)
+    assert again.written == [] and again.present == [("CityBlocks", 0, uid)]
+    assert tree_hashes(tmp_path) == before
+
+
+def test_same_seed_same_episode_and_flight():
+    """The byte-level check over workers is the slow test below; this one is the cheap core of it."""
+    runs = []
+    for _ in range(2):
+        world, spec, rng = sim.prepare_attempt("LowTown", 11, 4, 0, TINY)
+        result, flight = fly_episode(world, spec, rng)
+        runs.append((spec, result, flight))
+    (s1, r1, f1), (s2, r2, f2) = runs
+    assert s1.start == s2.start and s1.target.name == s2.target.name and s1.pilot == s2.pilot and r1 == r2
+    assert len(f1.ticks) == len(f2.ticks) > 100
+    for a, b in zip(f1.ticks, f2.ticks):
+        assert a.tick == b.tick
+        assert np.array_equal(a.state.position, b.state.position)
+        assert np.array_equal(a.state.orientation, b.state.orientation)
+        assert np.array_equal(a.imu["angular_velocity"], b.imu["angular_velocity"])  # seeded noise
+
+
+def test_a_failed_attempt_is_reported_not_written_and_replaced(tmp_path, monkeypatch):
+    real = sim.record_episode
+
+    def fail_first(world, spec, out_root, rng):
+        if spec.attempt == 0:
+            return EpisodeResult(spec.map_name, spec.index, 0, spec.uuid, spec.split, False, "collision with wall",
+                                 spec.target.name, spec.target.category, None, None, 0, 0)
+        return real(world, spec, out_root, rng)
+
+    monkeypatch.setattr(sim, "record_episode", fail_first)
+    report = sim.simulate(tmp_path, ["ForestPark"], 1, 3, 1, progress=False, profile=TINY)
+    assert [(f.attempt, f.reason) for f in report.failures] == [(0, "collision with wall")]
+    assert [(r.attempt, r.ok) for r in report.written] == [(1, True)]
+    # the replacement is written under the episode's own uuid, and the unseen map holds it
+    uid = sim.episode_uuid(3, "ForestPark", 0)
+    assert [p.name for p in (tmp_path / "ForestPark").iterdir()] == [uid]
+    assert report.splits["test_unseen_map"] == report.splits["test_unseen"] == [(f"ForestPark/{uid}",
+                                                                                  report.written[0].n_image_frames)]
+
+
+def test_splits_and_held_out_categories():
+    assert [sim.split_of("CityBlocks", i) for i in range(10)] == [
+        "train", "train", "test_seen", "train", "train", "test_unseen_object", "train", "train", "train", "train"]
+    assert {sim.split_of("ForestPark", i) for i in range(10)} == {"test_unseen_map"}
+    assert sim.split_of("ModularPark", 2) == "test_unseen_map"  # the style decides, as TravelUAV's
+    for split in ("train", "test_seen", "test_unseen_map"):
+        assert not set(sim.target_categories(split, "town")) & set(sim.UNSEEN_OBJECT_CATEGORIES)
+    assert sim.target_categories("test_unseen_object", "city") == list(sim.UNSEEN_OBJECT_CATEGORIES)
+    # drawn targets obey it (no flight: drawing is cheap)
+    for i in range(8):
+        _, spec, _ = sim.prepare_attempt("LowTown", 0, i, 0, sim.EpisodeProfile())
+        assert (spec.target.category in sim.UNSEEN_OBJECT_CATEGORIES) == (spec.split == "test_unseen_object")
+        assert 60.0 <= np.linalg.norm(np.subtract(spec.start, spec.target.position)) <= 300.0
+
+
+def test_uuid_and_rng_depend_on_seed_map_index_only():
+    assert sim.episode_uuid(1, "CityBlocks", 0) == sim.episode_uuid(1, "CityBlocks", 0)
+    ids = {sim.episode_uuid(s, m, i) for s in (1, 2) for m in DEFAULT_MAPS for i in range(5)}
+    assert len(ids) == 30
+    a = sim.episode_rng(1, "LowTown", 3, 0).random(4)
+    np.testing.assert_array_equal(a, sim.episode_rng(1, "LowTown", 3, 0).random(4))
+    assert not np.array_equal(a, sim.episode_rng(1, "LowTown", 3, 1).random(4))
+
+
+@pytest.mark.slow
+def test_workers_do_not_change_a_byte(tmp_path):
+    one, two = tmp_path / "one", tmp_path / "two"
+    r1 = sim.simulate(one, DEFAULT_MAPS, 2, 17, 1, progress=False, profile=TINY)
+    r2 = sim.simulate(two, DEFAULT_MAPS, 2, 17, 2, progress=False, profile=TINY)
+    assert len(r1.written) == len(r2.written) == 6
+    h1 = tree_hashes(one)
+    assert len(h1) > 600 and h1 == tree_hashes(two)
+
+
+@pytest.mark.slow
+def test_default_recording_is_small(tmp_path):
+    out = sim.default_recording(tmp_path / "rec", progress=False)
+    trajs = [p for m in DEFAULT_MAPS for p in (out / m).iterdir()]
+    assert len(trajs) == 3 * sim.DEFAULT_EPISODES == 24
+    frames = [len(tu.list_ticks(t / "frontcamera", ".png")) for t in trajs]
+    assert np.mean(frames) <= 40
+    splits = tu.read_split_files(out)
+    assert {k: len(v) for k, v in splits.items()} == {
+        "train": 12, "test_seen": 2, "test_unseen": 10, "test_unseen_object": 2, "test_unseen_map": 8}
