@@ -18,6 +18,7 @@ import os
 import struct
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -207,6 +208,21 @@ def is_inside(root: Path, path: Path) -> bool:
     except ValueError:
         return False
     return True
+
+
+def leaves_root(root: Path, path: Path) -> bool:
+    """True when a symlink (the file itself, or one on its folder's way) takes `path` out of `root`.
+
+    A plain entry in a folder that stays inside stays inside too, so only symlinks and each
+    folder once pay for resolving the path (resolving every file costs more than reading it)."""
+    if os.path.islink(path) or _folder_leaves(str(root), str(path.parent)):
+        return not is_inside(root, path)
+    return False
+
+
+@lru_cache(maxsize=4096)
+def _folder_leaves(root: str, folder: str) -> bool:
+    return not is_inside(Path(root), Path(folder))
 
 
 def looks_like_trajectory(path: Path) -> bool:

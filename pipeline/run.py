@@ -9,7 +9,7 @@ from typing import Any
 
 from pipeline.atomic import remove_stale_temps, write_json_atomic
 from pipeline.ledger import build_ledger
-from pipeline.runner import StageReport, make_executor, run_stage, write_parquet_atomic
+from pipeline.runner import StageReport, make_executor, run_chain, run_stage, write_parquet_atomic
 from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Stage
 
 
@@ -30,15 +30,21 @@ def run_pipeline(stages: Sequence[Stage], ctx: RunContext, *, workers: int = 1, 
     write ledger.parquet and manifest.json under ctx.out_dir."""
     reports: list[StageReport] = []
     remove_stale_temps(ctx.out_dir)  # a killed run's half-written files, wherever they were headed
-    executor = make_executor(workers)
+    executor = make_executor(workers, preload=sorted({type(s).__module__ for s in stages}))
     try:
-        for stage in stages:
-            if only is not None and stage.name != only:
-                continue
-            report = run_stage(stage, ctx, executor=executor, progress=progress)
-            reports.append(report)
-            if on_stage:
-                on_stage(report)
+        if only is not None:
+            groups = [[s] for s in stages if s.name == only]
+        else:
+            groups = _chains(stages)
+        for group in groups:
+            if len(group) > 1:
+                done = run_chain(group, ctx, executor=executor, progress=progress)
+            else:
+                done = [run_stage(group[0], ctx, executor=executor, progress=progress)]
+            for report in done:
+                reports.append(report)
+                if on_stage:
+                    on_stage(report)
     finally:
         if executor is not None:
             executor.shutdown()
@@ -52,6 +58,17 @@ def run_pipeline(stages: Sequence[Stage], ctx: RunContext, *, workers: int = 1, 
     reconcile(manifest)
     write_json_atomic(ctx.out_dir / "manifest.json", manifest)
     return RunReport(reports, manifest)
+
+
+def _chains(stages: Sequence[Stage]) -> list[list[Stage]]:
+    """Consecutive chainable stages form one group; every other stage stands alone."""
+    groups: list[list[Stage]] = []
+    for s in stages:
+        if s.chainable and groups and groups[-1][-1].chainable:
+            groups[-1].append(s)
+        else:
+            groups.append([s])
+    return groups
 
 
 def _tasks_of(ctx: RunContext, stage: Stage) -> list[Any]:

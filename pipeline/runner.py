@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from pipeline.atomic import remove_stale_temps, write_atomic, write_bytes_atomic, write_json_atomic
 from pipeline.hashing import sha256_file, stable_hash
-from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Stage, Task, TaskResult
+from pipeline.stage import _CHAIN_PARTS, DROPPED, KEPT, QUARANTINED, RunContext, Stage, Task, TaskResult
 
 SUCCESS = "_SUCCESS"
 
@@ -98,10 +98,15 @@ def _task_files_exist(stage: Stage, task: Task, ctx: RunContext) -> bool:
 
 def execute_task(stage: Stage, task: Task, ctx: RunContext, stage_fp: str) -> dict[str, Any]:
     """Run one task unless its sidecar says it is done; returns the sidecar."""
+    return _execute(stage, task, ctx, stage_fp)[0]
+
+
+def _execute(stage: Stage, task: Task, ctx: RunContext, stage_fp: str) -> tuple[dict[str, Any], pl.DataFrame | None]:
+    """(sidecar, the part written, or None when the task was already done)."""
     fingerprint = stable_hash([stage_fp, task.key, stage.input_fingerprint(task, ctx)])
     side = read_sidecar(ctx, stage.name, task.id)
     if side is not None and side.get("fingerprint") == fingerprint and _task_files_exist(stage, task, ctx):
-        return side | {"skipped": True}
+        return side | {"skipped": True}, None
     result: TaskResult = stage.run(task, ctx)
     data = _parquet_bytes(result.part)
     write_bytes_atomic(ctx.part_path(stage.name, task.id), data)
@@ -114,7 +119,7 @@ def execute_task(stage: Stage, task: Task, ctx: RunContext, stage_fp: str) -> di
         "summary": result.summary,
     }
     write_json_atomic(sidecar_path(ctx, stage.name, task.id), side)
-    return side | {"skipped": False}
+    return side | {"skipped": False}, result.part
 
 
 @dataclass
@@ -126,29 +131,38 @@ class StageReport:
     manifest: dict[str, Any]
 
 
+@dataclass
+class _Plan:
+    stage: Stage
+    tasks: list[Task]
+    fingerprint: dict[str, str]
+    fp_hash: str
+
+
+def _plan(stage: Stage, ctx: RunContext, *, produced_here: tuple[str, ...] = ()) -> _Plan:
+    for up in stage.upstream:
+        if up not in produced_here and not (ctx.stage_dir(up) / SUCCESS).exists():
+            raise StageOrderError(f"stage {stage.name!r} reads {up!r}, which has not completed in {ctx.out_dir}; run it first")
+    remove_stale_temps(ctx.stage_dir(stage.name))
+    fp = stage_fingerprint(stage, ctx)
+    tasks = sorted(stage.plan(ctx), key=lambda t: t.key)
+    return _Plan(stage, tasks, fp, stable_hash(fp))
+
+
 def run_stage(stage: Stage, ctx: RunContext, *, executor: Executor | None = None, progress: bool = True) -> StageReport:
     """Plan, execute (skipping completed tasks), finalize and write the stage manifest + marker."""
-    stage_dir = ctx.stage_dir(stage.name)
-    for up in stage.upstream:
-        if not (ctx.stage_dir(up) / SUCCESS).exists():
-            raise StageOrderError(f"stage {stage.name!r} reads {up!r}, which has not completed in {ctx.out_dir}; run it first")
-    fp = stage_fingerprint(stage, ctx)
-    remove_stale_temps(stage_dir)
-    tasks = stage.plan(ctx)
-    tasks.sort(key=lambda t: t.key)
-    fp_hash = stable_hash(fp)
-    input_hash = stable_hash([(t.key, stage.input_fingerprint(t, ctx)) for t in tasks]) if stage.upstream else None
-
+    plan = _plan(stage, ctx)
+    tasks = plan.tasks
     # A stage reading only upstream parts is skipped whole when nothing it reads changed; a
     # source-reading stage (no upstream) re-checks each task's own fingerprint instead.
-    marker = stage_dir / SUCCESS
+    marker = ctx.stage_dir(stage.name) / SUCCESS
     if marker.exists():
         done = _read_json_or_empty(marker)
-        manifest = _read_json_or_empty(stage_dir / "manifest.json")
+        manifest = _read_json_or_empty(ctx.stage_dir(stage.name) / "manifest.json")
         if (
-            input_hash is not None
-            and done.get("fingerprint") == fp_hash
-            and done.get("input_hash") == input_hash
+            stage.upstream
+            and done.get("fingerprint") == plan.fp_hash
+            and done.get("input_hash") == _input_hash(stage, ctx, tasks)
             and manifest.get("task_ids") == [t.id for t in tasks]
             and all(_task_files_exist(stage, t, ctx) for t in tasks)
         ):
@@ -159,33 +173,95 @@ def run_stage(stage: Stage, ctx: RunContext, *, executor: Executor | None = None
     bar = tqdm(total=len(tasks), desc=f"{stage.name:>9}", unit="task", disable=not progress, file=sys.stderr, leave=True)
     if executor is None:
         for t in tasks:
-            sidecars[t.id] = execute_task(stage, t, ctx, fp_hash)
+            sidecars[t.id] = execute_task(stage, t, ctx, plan.fp_hash)
             bar.update(1)
     else:
-        futures: dict[Future, Task] = {executor.submit(execute_task, stage, t, ctx, fp_hash): t for t in tasks}
+        futures: dict[Future, Task] = {executor.submit(execute_task, stage, t, ctx, plan.fp_hash): t for t in tasks}
         for fut in as_completed(futures):
             sidecars[futures[fut].id] = fut.result()
             bar.update(1)
     bar.close()
+    return _finish(plan, ctx, sidecars)
 
+
+def execute_chain(steps: list[tuple[Stage, str]], task: Task, ctx: RunContext) -> list[dict[str, Any]]:
+    """One trajectory through several stages in a row (in one worker); returns their sidecars."""
+    _CHAIN_PARTS.clear()
+    try:
+        out = []
+        for stage, fp_hash in steps:
+            side, part = _execute(stage, task, ctx, fp_hash)
+            if part is not None:
+                _CHAIN_PARTS[ctx.part_path(stage.name, task.id)] = part
+            out.append(side)
+        return out
+    finally:
+        _CHAIN_PARTS.clear()
+
+
+def run_chain(stages: list[Stage], ctx: RunContext, *, executor: Executor | None = None,
+              progress: bool = True) -> list[StageReport]:
+    """Run consecutive per-trajectory stages as one chain per task, then record each stage as
+    `run_stage` would (manifest, marker). Skips are per task: a chain never waits at a barrier."""
+    names = tuple(s.name for s in stages)
+    plans = [_plan(s, ctx, produced_here=names[:i]) for i, s in enumerate(stages)]
+    for s in stages:  # markers come back at the end; a kill in between leaves none stale
+        (ctx.stage_dir(s.name) / SUCCESS).unlink(missing_ok=True)
+    first = plans[0].tasks
+    members = [{t.id for t in p.tasks} for p in plans]
+    sidecars: list[dict[str, dict[str, Any]]] = [{} for _ in stages]
+    desc = f"{names[0]}..{names[-1]}" if len(names) > 1 else names[0]
+    bar = tqdm(total=len(first), desc=desc, unit="traj", disable=not progress, file=sys.stderr, leave=True)
+
+    def steps(t: Task) -> list[tuple[Stage, str]]:
+        return [(p.stage, p.fp_hash) for p, ids in zip(plans, members) if t.id in ids]
+
+    def collect(t: Task, sides: list[dict[str, Any]]) -> None:
+        chained = [i for i, ids in enumerate(members) if t.id in ids]
+        for i, side in zip(chained, sides):
+            sidecars[i][t.id] = side
+        bar.update(1)
+
+    if executor is None:
+        for t in first:
+            collect(t, execute_chain(steps(t), t, ctx))
+    else:
+        futures = {executor.submit(execute_chain, steps(t), t, ctx): t for t in first}
+        for fut in as_completed(futures):
+            collect(futures[fut], fut.result())
+    bar.close()
+    return [_finish(p, ctx, sides) for p, sides in zip(plans, sidecars)]
+
+
+def _input_hash(stage: Stage, ctx: RunContext, tasks: list[Task]) -> str:
+    return stable_hash([(t.key, stage.input_fingerprint(t, ctx)) for t in tasks])
+
+
+def _finish(plan: _Plan, ctx: RunContext, sidecars: dict[str, dict[str, Any]]) -> StageReport:
+    stage, tasks = plan.stage, plan.tasks
     _remove_orphan_parts(ctx, stage.name, {t.id for t in tasks})
     ordered = [sidecars[t.id] for t in tasks]
     extra = stage.finalize(ctx, tasks, [s["summary"] for s in ordered])
-    if input_hash is None:
+    if stage.upstream:
+        input_hash = _input_hash(stage, ctx, tasks)
+    else:
         input_hash = stable_hash([(s["key"], s["fingerprint"]) for s in ordered])
     manifest = {
         "stage": stage.name,
         "code_version": ctx.code_version,
         "config": stage.config(ctx.config),
-        "config_hash": fp["config_hash"],
+        "config_hash": plan.fingerprint["config_hash"],
         "input_hash": input_hash,
         "task_ids": [t.id for t in tasks],
         "counts": merge_counts([s["counts"] for s in ordered]),
         **extra,
     }
+    stage_dir = ctx.stage_dir(stage.name)
+    unchanged = _read_json_or_empty(stage_dir / "manifest.json") == json.loads(json.dumps(manifest))
     write_json_atomic(stage_dir / "manifest.json", manifest)
-    write_json_atomic(marker, {"fingerprint": fp_hash, "input_hash": input_hash})
-    return StageReport(stage.name, False, len(tasks), sum(not s["skipped"] for s in ordered), manifest)
+    write_json_atomic(stage_dir / SUCCESS, {"fingerprint": plan.fp_hash, "input_hash": input_hash})
+    run = sum(not s["skipped"] for s in ordered)
+    return StageReport(stage.name, run == 0 and unchanged, len(tasks), run, manifest)
 
 
 def _read_json_or_empty(path: Path) -> dict[str, Any]:
@@ -204,11 +280,17 @@ def _remove_orphan_parts(ctx: RunContext, stage: str, keep: set[str]) -> None:
                 p.unlink()
 
 
-def make_executor(workers: int) -> ProcessPoolExecutor | None:
-    """None for one worker (tasks run inline: simpler tracebacks, no start-up cost)."""
+def make_executor(workers: int, preload: Sequence[str] = ()) -> ProcessPoolExecutor | None:
+    """None for one worker (tasks run inline: simpler tracebacks, no start-up cost).
+
+    Workers fork from a fresh forkserver that imported `preload` once: a plain fork of the caller
+    could inherit locks held by its threads (polars, arrow), and spawn would import the heavy
+    modules again in every worker (about a second each)."""
     if workers <= 1:
         return None
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(preload))
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
 
 
 def write_parquet_atomic(path: Path, df: pl.DataFrame) -> None:

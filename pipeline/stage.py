@@ -18,6 +18,10 @@ import polars as pl
 KEPT, DROPPED, QUARANTINED = "kept", "dropped", "quarantined"
 FATE_COLUMNS = ("status", "reason", "detail")
 
+# Parts written during the current task chain, so the next stage of the same trajectory reads
+# them from memory instead of decoding the file just written (see runner.execute_chain).
+_CHAIN_PARTS: dict[Path, pl.DataFrame] = {}
+
 
 @dataclass(frozen=True)
 class Task:
@@ -44,7 +48,11 @@ class RunContext:
         return self.stage_dir(stage) / "parts" / f"{task_id}.parquet"
 
     def read_part(self, stage: str, task_id: str, columns: list[str] | None = None) -> pl.DataFrame:
-        return pl.read_parquet(self.part_path(stage, task_id), columns=columns)
+        path = self.part_path(stage, task_id)
+        cached = _CHAIN_PARTS.get(path)
+        if cached is not None:
+            return cached if columns is None else cached.select(columns)
+        return pl.read_parquet(path, columns=columns)
 
 
 @dataclass
@@ -61,11 +69,15 @@ class Stage:
     `upstream`: stages whose parts this one reads (their completion is required, and their part
     hashes enter each task's fingerprint, so an upstream change re-runs exactly what it touched).
     `audit_columns`: columns of this stage's parts that the ledger keeps.
+    A chainable stage's plan must give a subset of the first chained stage's task ids.
     """
 
     name: ClassVar[str]
     upstream: ClassVar[tuple[str, ...]] = ()
     audit_columns: ClassVar[tuple[str, ...]] = ()
+    # Consecutive chainable stages with per-trajectory tasks run as one chain per trajectory in a
+    # worker (no barrier between them); each still writes its own parts, manifest and marker.
+    chainable: ClassVar[bool] = False
 
     def config(self, config: Mapping[str, Any]) -> dict[str, Any]:
         """The slice of the run config that affects this stage (its hash decides skipping)."""

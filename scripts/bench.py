@@ -87,32 +87,49 @@ def replicate(source: Path, dest: Path, copies: int) -> Path:
     return dest
 
 
+def run_pipeline_in_process(source: Path, out: Path, workers: int) -> tuple[int, float]:
+    """The curation itself (every stage, ledger, manifest): no interpreter start-up, no card."""
+    from aerialvla.config import resolve
+    from pipeline.hashing import code_version
+    from pipeline.run import run_pipeline
+    from pipeline.stage import RunContext
+    from stages import STAGES
+
+    shutil.rmtree(out, ignore_errors=True)
+    cfg = resolve({}) | {"name": source.name, "inputs": {}}
+    ctx = RunContext(out, source.resolve(), cfg, code_version())
+    t = time.perf_counter()
+    report = run_pipeline(STAGES, ctx, workers=workers, progress=False)
+    return report.manifest["totals"]["frames_in"], time.perf_counter() - t
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--source", type=Path, help="TravelUAV-layout folder (default: the embedded recording)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--copies", type=int, default=3, help="the larger dataset repeats every trajectory this many times")
     args = ap.parse_args()
     if args.source is None:
         from aerialvla.sim.simulate import default_recording
 
         args.source = default_recording(ROOT / "data" / "embedded", progress=True)
     tmp = Path(tempfile.mkdtemp(prefix="aerialvla-bench-"))
+    w = args.workers
     try:
-        w = args.workers
-        n_floor, t_floor = run_floor(args.source, w)
-        manifest, t_cur, peak1 = run_curate(args.source, tmp / "run", w)
-        frames = manifest["totals"]["frames_in"]
-        _, t_cur1, _ = run_curate(args.source, tmp / "run1", 1)
-        big = replicate(args.source, tmp / "big", 3)
-        manifest_big, t_big, peak3 = run_curate(big, tmp / "run-big", w)
-        print(f"dataset: {args.source}  ({frames} image frames, {manifest['trajectories']['found']} trajectories)")
-        print(f"floor (decode 2 PNG + resize + JPEG), {w} workers: {n_floor / t_floor:8.1f} frames/s  ({t_floor:.2f} s)")
-        print(f"curate (all stages, shards, ledger, card), {w} workers: {frames / t_cur:8.1f} frames/s  ({t_cur:.2f} s, process start-up included)")
-        print(f"ratio curate / floor: {frames / t_cur / (n_floor / t_floor):.3f}")
-        print(f"curate 1 worker: {frames / t_cur1:8.1f} frames/s ({t_cur1:.2f} s); speedup {w} vs 1 workers: {t_cur1 / t_cur:.2f}x")
-        big_frames = manifest_big["totals"]["frames_in"]
-        print(f"peak RSS of the largest process: {peak1 / 1024:.0f} MiB at {frames} frames; "
-              f"{peak3 / 1024:.0f} MiB at {big_frames} frames ({big_frames / t_big:.1f} frames/s)")
+        big = replicate(args.source, tmp / "big", args.copies)
+        print(f"{w} workers, {os.cpu_count()} cores; floor = decode front+down PNG, resize to 224x112 each, encode JPEG")
+        for label, source in (("1x", args.source), (f"{args.copies}x", big)):
+            n_floor, t_floor = run_floor(source, w)
+            frames, t_pipe = run_pipeline_in_process(source, tmp / "pipe", w)
+            _, t_pipe1 = run_pipeline_in_process(source, tmp / "pipe1", 1)
+            _, t_cli, peak = run_curate(source, tmp / "cli", w)
+            floor_fps, pipe_fps = n_floor / t_floor, frames / t_pipe
+            print(f"[{label}: {frames} frames, {len(trajectories(source))} trajectories]")
+            print(f"  floor                 {floor_fps:8.1f} frames/s  ({t_floor:.2f} s)")
+            print(f"  curation (all stages) {pipe_fps:8.1f} frames/s  ({t_pipe:.2f} s)   ratio to floor {pipe_fps / floor_fps:.3f}")
+            print(f"  curation, 1 worker    {frames / t_pipe1:8.1f} frames/s  ({t_pipe1:.2f} s)   speedup {w} vs 1 workers {t_pipe1 / t_pipe:.2f}x")
+            print(f"  `curate` command      {frames / t_cli:8.1f} frames/s  ({t_cli:.2f} s, with interpreter start-up and the data card)")
+            print(f"  peak RSS, largest process of `curate`: {peak / 1024:.0f} MiB")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -17,6 +17,8 @@ KEY = ("traj_id", "frame")
 class TrajectoryStage(Stage):
     """A stage with one task per trajectory, the same ids the ingest used."""
 
+    chainable = True
+
     def plan(self, ctx: RunContext) -> list[Task]:
         return [t for t in plan_sources(ctx) if not t.payload.get("error")]
 

@@ -40,7 +40,7 @@ def read_side_depth(traj_dir: Path, root: Path, side: str, tick: int) -> np.ndar
     if len(files) > 1:
         raise DepthUnusable("duplicate_frame", f"{folder.name}/ has {len(files)} files for tick {tick}")
     path = files[0]
-    if not tu.is_inside(root, path):
+    if tu.leaves_root(root, path):
         raise DepthUnusable("path_escapes_root", f"{folder.name}/{path.name} resolves outside the source root")
     try:
         header = tu.read_png_header(path)

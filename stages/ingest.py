@@ -93,6 +93,7 @@ def snap_target(target: tuple[float, float, float], spawn_points: list[list[floa
 class IngestStage(Stage):
     name = "ingest"
     upstream = ()
+    chainable = True
     audit_columns = ("yaw_rate", "split")
 
     def config(self, config: Mapping[str, Any]) -> dict[str, Any]:
@@ -159,7 +160,7 @@ def _discover_frames(traj_dir: Path, root: Path) -> dict[int, dict[str, list[Pat
 
 def _check_image(path: Path, root: Path, size: tuple[int, int]) -> tuple[str, str] | None:
     """(reason, detail) when an RGB view cannot be used, from its header alone."""
-    if not tu.is_inside(root, path):
+    if tu.leaves_root(root, path):
         return "path_escapes_root", f"{path.name} in {path.parent.name}/ resolves outside the source root"
     try:
         h = tu.read_png_header(path)
@@ -183,7 +184,7 @@ def _read_logs(traj_dir: Path, root: Path) -> tuple[dict[int, tu.LogTick], dict[
             bad[tick] = ("duplicate_frame", f"log tick {tick} has {len(files)} files: {sorted(f.name for f in files)}")
             continue
         path = files[0]
-        if not tu.is_inside(root, path):
+        if tu.leaves_root(root, path):
             bad[tick] = ("path_escapes_root", f"log/{path.name} resolves outside the source root")
             continue
         try:

@@ -73,7 +73,7 @@ def test_curate_again_skips_everything(curated) -> None:
     r = invoke("curate", "--source", c["src"], "--out", c["out"], "--config", c["cfg"], "--card-dir", c["cards"], "--workers", "1", "--quiet")
     assert r.exit_code == 0, r.output
     stage_lines = r.stderr.splitlines()[1:7]
-    assert stage_lines[0].endswith("(0/4 tasks run)")
+    assert stage_lines[0].endswith("(up to date, skipped)")
     assert all(ln.endswith("(up to date, skipped)") for ln in stage_lines[1:]), stage_lines
 
 

@@ -58,7 +58,7 @@ def test_rerun_does_nothing(make_run) -> None:
     second = make_run()
     for r in second.report.stages:
         assert r.tasks_run == 0, r.name
-        assert r.skipped is (r.name != "ingest"), r.name  # ingest reads the source: it re-checks each task
+        assert r.skipped, r.name  # ingest re-checks each task's source fingerprint, then finds nothing to do
     assert shard_files(second.out) == shards  # same bytes, not even rewritten
     assert sidecar_mtimes(second.out) == sides
     assert (second.out / "ledger.parquet").read_bytes() == ledger
@@ -118,7 +118,7 @@ def test_changing_shard_size_reruns_only_the_shards_stage(make_run) -> None:
 
     second = make_run(config={"shards": {"frames_per_shard": 8}})
     assert {r.name: (r.skipped, r.tasks_run) for r in second.report.stages} == {
-        "ingest": (False, 0), "mosaic": (True, 0), "hints": (True, 0), "geofilter": (True, 0), "binning": (True, 0),
+        "ingest": (True, 0), "mosaic": (True, 0), "hints": (True, 0), "geofilter": (True, 0), "binning": (True, 0),
         "shards": (False, 3)}
     after = sidecar_mtimes(second.out)
     for stage in PER_TRAJECTORY:
@@ -184,7 +184,7 @@ def test_changing_mosaic_quality_reruns_what_reads_the_mosaic(make_run) -> None:
     # hints reads the mosaic's kept frames, so it re-checks and writes identical parts: the
     # geofilter and binning see nothing new; the shards hold the new JPEGs
     assert {r.name: (r.skipped, r.tasks_run) for r in second.report.stages} == {
-        "ingest": (False, 0), "mosaic": (False, 3), "hints": (False, 3), "geofilter": (True, 0), "binning": (True, 0),
+        "ingest": (True, 0), "mosaic": (False, 3), "hints": (False, 3), "geofilter": (True, 0), "binning": (True, 0),
         "shards": (False, 3)}
     now = second.shard_hashes()
     assert sorted(now) == sorted(before) and all(now[k] != h for k, h in before.items())
