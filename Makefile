@@ -29,6 +29,8 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench.py
+	$(BIN)/python scripts/bench_sim_render.py
+	$(BIN)/python scripts/bench_sim_rpc.py
 
 clean:
 	rm -rf runs/ data/embedded/
