@@ -77,11 +77,12 @@ class EpisodeProfile:
 
 
 # Short episodes for the default recording (`make curate` with no arguments must stay quick):
-# starts 20-35 m from the target, brisk climbs and descents, about 40 image frames per trajectory.
+# starts 50-100 m from the target, brisk climbs and descents, about 50 image frames per trajectory,
+# most of them in cruise (closer starts made climbing and descending two thirds of the frames).
 # Cruise at 14-20 m: a side view's lowest ray sees the ground at 1.41 x altitude, so below 14 m
 # every side view is within 20 m and the geometry filter could never drop a frame.
 QUICK_PROFILE = EpisodeProfile(
-    start_distance=(20.0, 35.0),
+    start_distance=(50.0, 100.0),
     pilot=PilotProfile(speed=(5.0, 8.0), altitude=(14.0, 20.0), climb_rate=(3.0, 4.0), descent_rate=(3.0, 4.0),
                        reaction_delay=(0.5, 2.0), hover=(0.2, 0.5), ceiling=30.0),
 )

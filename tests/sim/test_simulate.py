@@ -147,7 +147,7 @@ def test_default_recording_is_small(tmp_path):
     trajs = [p for m in DEFAULT_MAPS for p in (out / m).iterdir()]
     assert len(trajs) == 3 * sim.DEFAULT_EPISODES == 24
     frames = [len(tu.list_ticks(t / "frontcamera", ".png")) for t in trajs]
-    assert np.mean(frames) <= 40
+    assert np.mean(frames) <= 60
     splits = tu.read_split_files(out)
     assert {k: len(v) for k, v in splits.items()} == {
         "train": 12, "test_seen": 2, "test_unseen": 10, "test_unseen_object": 2, "test_unseen_map": 8}
