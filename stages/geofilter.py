@@ -67,7 +67,7 @@ class GeofilterStage(TrajectoryStage):
             row: dict[str, Any] = {"traj_id": r["traj_id"], "frame": r["frame"]}
             try:
                 d = decide(r["bearing_deg"], r["yaw_rate"],
-                           lambda side: read_side_depth(traj_dir, ctx.source_root, side, r["frame"]), p)
+                           lambda side, tick=r["frame"]: read_side_depth(traj_dir, ctx.source_root, side, tick), p)
             except DepthUnusable as e:
                 rows.append(row | {"candidate": True, "status": QUARANTINED, "reason": e.reason, "detail": e.detail})
                 continue

@@ -23,7 +23,9 @@ from aerialvla import traveluav as tu
 from aerialvla.errors import LayoutError
 from aerialvla.geometry import quat_norm, wrap_angle, yaw_of
 from pipeline.hashing import stable_hash
+from pipeline.runner import write_parquet_atomic
 from pipeline.stage import KEPT, QUARANTINED, RunContext, Stage, Task, TaskResult
+from stages.sources import plan_sources
 
 FRONT, DOWN = "frontcamera", "downcamera"
 
@@ -100,8 +102,6 @@ class IngestStage(Stage):
         return dict(config["ingest"]) | {"inputs": dict(config.get("inputs", {}))}
 
     def plan(self, ctx: RunContext) -> list[Task]:
-        from stages.sources import plan_sources
-
         return plan_sources(ctx)
 
     def input_fingerprint(self, task: Task, ctx: RunContext) -> str:
@@ -117,7 +117,7 @@ class IngestStage(Stage):
         if p.get("error"):
             rows: list[dict[str, Any]] = []
             return TaskResult(_frame(rows), {"trajectory": base | _traj_fields(QUARANTINED, p["error"], p["error_detail"], 0, 0)})
-        frames = _discover_frames(traj_dir, ctx.source_root)
+        frames = _discover_frames(traj_dir)
         try:
             if not tu.is_inside(ctx.source_root, traj_dir):
                 raise Quarantine("path_escapes_root", f"{p['rel']} resolves outside the source root")
@@ -130,8 +130,6 @@ class IngestStage(Stage):
         return TaskResult(part, {"trajectory": base | traj})
 
     def finalize(self, ctx: RunContext, tasks: list[Task], summaries: list[dict[str, Any]]) -> dict[str, Any]:
-        from pipeline.runner import write_parquet_atomic
-
         rows = [s["trajectory"] for s in summaries]
         df = pl.DataFrame(rows, schema=TRAJECTORY_SCHEMA) if rows else pl.DataFrame(schema=TRAJECTORY_SCHEMA)
         write_parquet_atomic(ctx.out_dir / "trajectories.parquet", df.sort("traj_id"))
@@ -149,7 +147,7 @@ def _frame(rows: list[dict[str, Any]]) -> pl.DataFrame:
     return pl.DataFrame([{k: r.get(k) for k in SCHEMA} for r in rows], schema=SCHEMA).sort("frame")
 
 
-def _discover_frames(traj_dir: Path, root: Path) -> dict[int, dict[str, list[Path]]]:
+def _discover_frames(traj_dir: Path) -> dict[int, dict[str, list[Path]]]:
     """tick -> {camera: [files]} over the RGB folders (a tick is a frame if any view has it)."""
     frames: dict[int, dict[str, list[Path]]] = {}
     for cam in tu.CAMERAS:

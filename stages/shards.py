@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import polars as pl
+import pyarrow as pa
 import pyarrow.parquet as pq
 
 from aerialvla.shard_schema import METADATA_KEY, SCHEMA_VERSION, SHARD_SCHEMA

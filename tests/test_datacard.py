@@ -96,7 +96,7 @@ def test_hint_table_follows_the_paper_order(card: Path) -> None:
 def test_epsilon_derivation(card: Path) -> None:
     text = _text(card)
     assert f"eps = {EPS:.6f} rad/s" in text
-    assert (f'Yaw-rate epsilon: 0.128228 rad/s, derived, "one yaw bin per image step": yaw bin width / image step = '
+    assert ('Yaw-rate epsilon: 0.128228 rad/s, derived, "one yaw bin per image step": yaw bin width / image step = '
             "(3.141593 - (-3.141593)) rad / 98 / 0.5 s = 0.064114 rad / 0.5 s = 0.128228 rad/s") in text
 
 

@@ -17,8 +17,7 @@ catalogue words its context phrases by that kind.
 from __future__ import annotations
 
 import hashlib
-import math
-from typing import Callable
+from collections.abc import Callable
 
 import cv2
 import numpy as np

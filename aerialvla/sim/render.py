@@ -22,7 +22,7 @@ static primitives 1..99 and scene objects 100..254 (see world.py) -> fixed rando
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,7 +35,6 @@ from aerialvla.sim.world import (
     World,
     ground_hit,
     safe_inverse,
-    sky_color,
 )
 
 SCENE, DEPTH_PLANAR, DEPTH_PERSPECTIVE, SEGMENTATION = 0, 1, 2, 5
