@@ -293,7 +293,10 @@ def parse_log_record(tick: int, record: Any) -> LogTick:
     imu = record["sensors"].get("imu") if isinstance(record["sensors"], dict) else None
     w = None
     if isinstance(imu, dict) and imu.get("angular_velocity") is not None:
-        w = _floats(imu["angular_velocity"], 3, "imu.angular_velocity")
+        try:  # optional field: unusable means absent (the yaw rate then comes from orientations)
+            w = _floats(imu["angular_velocity"], 3, "imu.angular_velocity")
+        except LayoutError:
+            w = None
     frame_field = record.get("frame")
     return LogTick(
         tick=tick,

@@ -35,6 +35,9 @@ def test_writer_and_reader_round_trip(tmp_path) -> None:
     assert (h.width, h.height, h.channels, h.bit_depth) == (8, 8, 1, 8)
     lt = tu.parse_log_record(5, tu.read_json(tmp_path / "MapA/u1/log/000005.json"))
     assert lt.position == (1.0, 2.0, -3.0) and lt.imu_angular_velocity == (0.0, 0.0, 0.5) and lt.timestamp_ns == 500_000_000
+    broken_imu = tu.make_log_record(5, [1, 2, -3], [0, 0, 0, 1], imu_angular_velocity=[0, 0, 0.5])
+    broken_imu["sensors"]["imu"]["angular_velocity"] = "n/a"
+    assert tu.parse_log_record(5, broken_imu).imu_angular_velocity is None  # optional: ignored, not fatal
     assert tu.read_mark_target(tmp_path / "MapA/u1") == ("car", (10.0, 20.0, 0.0))
     assert tu.read_descriptions(tmp_path / "MapA/u1") == ["a red car", "the car"]
     assert [r.traj_id for r in tu.discover_trajectories(tmp_path)] == ["MapA/u1"]
