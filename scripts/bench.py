@@ -118,6 +118,7 @@ def main() -> None:
     try:
         big = replicate(args.source, tmp / "big", args.copies)
         print(f"{w} workers, {os.cpu_count()} cores; floor = decode front+down PNG, resize to 224x112 each, encode JPEG")
+        measured = []
         for label, source in (("1x", args.source), (f"{args.copies}x", big)):
             n_floor, t_floor = run_floor(source, w)
             frames, t_pipe = run_pipeline_in_process(source, tmp / "pipe", w)
@@ -130,6 +131,13 @@ def main() -> None:
             print(f"  curation, 1 worker    {frames / t_pipe1:8.1f} frames/s  ({t_pipe1:.2f} s)   speedup {w} vs 1 workers {t_pipe1 / t_pipe:.2f}x")
             print(f"  `curate` command      {frames / t_cli:8.1f} frames/s  ({t_cli:.2f} s, with interpreter start-up and the data card)")
             print(f"  peak RSS, largest process of `curate`: {peak / 1024:.0f} MiB")
+            measured.append((frames, t_pipe, n_floor, t_floor))
+        # The cost of each extra frame, with the per-run fixed costs (worker start-up, planning,
+        # ledger) cancelled out between the two sizes.
+        (f1, p1, n1, l1), (f2, p2, n2, l2) = measured
+        marginal, marginal_floor = (f2 - f1) / (p2 - p1), (n2 - n1) / (l2 - l1)
+        print(f"[marginal, {args.copies}x minus 1x] curation {marginal:.1f} frames/s, floor {marginal_floor:.1f} frames/s, "
+              f"ratio {marginal / marginal_floor:.3f}; fixed cost per run {p1 - f1 / marginal:.2f} s")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
