@@ -7,10 +7,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import polars as pl
+
 from pipeline.atomic import remove_stale_temps, write_json_atomic
 from pipeline.ledger import build_ledger
 from pipeline.runner import StageReport, make_executor, run_chain, run_stage, write_parquet_atomic
-from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Stage
+from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Stage, Task
 
 
 class ReconciliationError(RuntimeError):
@@ -54,7 +56,7 @@ def run_pipeline(stages: Sequence[Stage], ctx: RunContext, *, workers: int = 1, 
     tasks = {s.name: _tasks_of(ctx, s) for s in stages}
     ledger = build_ledger(ctx, stages, tasks)
     write_parquet_atomic(ctx.out_dir / "ledger.parquet", ledger)
-    manifest = (header or {}) | run_summary(ctx, stages, reports, ledger)
+    manifest = (header or {}) | run_summary(reports, ledger)
     reconcile(manifest)
     write_json_atomic(ctx.out_dir / "manifest.json", manifest)
     return RunReport(reports, manifest)
@@ -71,14 +73,12 @@ def _chains(stages: Sequence[Stage]) -> list[list[Stage]]:
     return groups
 
 
-def _tasks_of(ctx: RunContext, stage: Stage) -> list[Any]:
-    from pipeline.stage import Task
-
+def _tasks_of(ctx: RunContext, stage: Stage) -> list[Task]:
     ids = json.loads((ctx.stage_dir(stage.name) / "manifest.json").read_text())["task_ids"]
     return [Task(i, i) for i in ids]
 
 
-def run_summary(ctx: RunContext, stages: Sequence[Stage], reports: Sequence[StageReport], ledger: Any) -> dict[str, Any]:
+def run_summary(reports: Sequence[StageReport], ledger: pl.DataFrame) -> dict[str, Any]:
     # JSON objects carry no order a reader may rely on (ours are written with sorted keys).
     manifest: dict[str, Any] = {"stages": {}, "stage_order": [r.name for r in reports]}
     for r in reports:
