@@ -434,7 +434,10 @@ def read_png_header(path: Path) -> PngHeader:
 def decode_png(data: bytes, *, grayscale: bool = False) -> np.ndarray:
     """PNG bytes -> array (BGR for colour, as cv2 gives); LayoutError when truncated or corrupt."""
     flag = cv2.IMREAD_UNCHANGED if grayscale else cv2.IMREAD_COLOR
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag) if data else None
+    # A file cut short has no IEND chunk; catching that here also spares the user libpng's own
+    # "input buffer is incomplete" line on stderr for every truncated file.
+    complete = b"IEND" in data[-64:]
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag) if complete else None
     if img is None:
         raise LayoutError("PNG cannot be decoded (truncated or corrupt)")
     return img
