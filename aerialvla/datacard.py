@@ -501,20 +501,28 @@ def _styled(fn: Callable[[_Run], Figure]) -> Callable[[_Run], bytes]:
     return wrapper
 
 
-@_styled
-def _plot_hints(run: _Run) -> Figure:
-    order, after_hints, kept_hints = _hint_counts(run)
-    fig = _figure(7, 3.8)
+def _paired_barh(size: tuple[float, float], title: str, labels: Sequence[str],
+                 pairs: tuple[tuple[str, Sequence[int]], tuple[str, Sequence[int]]]) -> Figure:
+    """Two horizontal bars per label (light: the first series, dark: the second), top to bottom."""
+    fig = _figure(*size)
     ax = fig.add_subplot()
-    y = np.arange(len(order))
-    ax.barh(y - 0.2, [after_hints.get(h, 0) for h in order], height=0.4, color="#aec7e8", label="after the hints stage")
-    ax.barh(y + 0.2, [kept_hints.get(h, 0) for h in order], height=0.4, color="#1f77b4", label="kept")
-    ax.set_yticks(y, [h or "(empty)" for h in order])
+    y = np.arange(len(labels))
+    for offset, colour, (name, values) in zip((-0.2, 0.2), ("#aec7e8", "#1f77b4"), pairs):
+        ax.barh(y + offset, values, height=0.4, color=colour, label=name)
+    ax.set_yticks(y, labels)
     ax.invert_yaxis()
     ax.set_xlabel("frames")
     ax.legend(loc="lower right")
-    ax.set_title("Hint distribution")
+    ax.set_title(title)
     return fig
+
+
+@_styled
+def _plot_hints(run: _Run) -> Figure:
+    order, after_hints, kept_hints = _hint_counts(run)
+    return _paired_barh((7, 3.8), "Hint distribution", [h or "(empty)" for h in order],
+                        (("after the hints stage", [after_hints.get(h, 0) for h in order]),
+                         ("kept", [kept_hints.get(h, 0) for h in order])))
 
 
 @_styled
@@ -535,17 +543,8 @@ def _plot_bins(run: _Run) -> Figure:
 @_styled
 def _plot_funnel(run: _Run) -> Figure:
     rows = _stage_rows(run.manifest)
-    fig = _figure(7, 3.5)
-    ax = fig.add_subplot()
-    y = np.arange(len(rows))
-    ax.barh(y - 0.2, [r[1] for r in rows], height=0.4, label="in", color="#aec7e8")
-    ax.barh(y + 0.2, [r[2] for r in rows], height=0.4, label="kept", color="#1f77b4")
-    ax.set_yticks(y, [r[0] for r in rows])
-    ax.invert_yaxis()
-    ax.set_xlabel("frames")
-    ax.legend(loc="lower right")
-    ax.set_title("Per-stage funnel")
-    return fig
+    return _paired_barh((7, 3.5), "Per-stage funnel", [r[0] for r in rows],
+                        (("in", [r[1] for r in rows]), ("kept", [r[2] for r in rows])))
 
 
 @_styled

@@ -235,18 +235,7 @@ class Multirotor:
         self._command: _Command | None = None
         self._roll = self._pitch = 0.0
         self.yaw = float(wrap_angle(yaw))
-        p = _vector(position, "position")
-        self.state = VehicleState(
-            position=p,
-            orientation=self._orientation(),
-            linear_velocity=np.zeros(3),
-            linear_acceleration=np.zeros(3),
-            angular_velocity=np.zeros(3),
-            angular_acceleration=np.zeros(3),
-            time_ns=0,
-            collision=None,
-            landed=self._resting(p),
-        )
+        self.state = self._still(_vector(position, "position"), time_ns=0, collision=None)
 
     # ------------------------------------------------------------------ geometry helpers
 
@@ -255,6 +244,13 @@ class Multirotor:
 
     def body_centre(self, position: ArrayLike) -> Vec:
         return np.asarray(position, dtype=np.float64) - (0.0, 0.0, self.radius + CONTACT_GAP)
+
+    def _still(self, position: Vec, *, time_ns: int, collision: CollisionInfo | None) -> VehicleState:
+        """The state of a vehicle standing (or hovering) still at `position` with the current attitude."""
+        return VehicleState(position=position, orientation=self._orientation(), linear_velocity=np.zeros(3),
+                            linear_acceleration=np.zeros(3), angular_velocity=np.zeros(3),
+                            angular_acceleration=np.zeros(3), time_ns=time_ns, collision=collision,
+                            landed=self._resting(position))
 
     def _resting(self, position: Vec) -> bool:
         """Free now, but touching something when lowered by twice the contact gap: it stands on it."""
@@ -273,17 +269,7 @@ class Multirotor:
         self.yaw = float(wrap_angle(yaw))
         self._command = None
         collision = None if ignore_collision else self.state.collision
-        self.state = VehicleState(
-            position=p,
-            orientation=self._orientation(),
-            linear_velocity=np.zeros(3),
-            linear_acceleration=np.zeros(3),
-            angular_velocity=np.zeros(3),
-            angular_acceleration=np.zeros(3),
-            time_ns=self.state.time_ns,
-            collision=collision,
-            landed=self._resting(p),
-        )
+        self.state = self._still(p, time_ns=self.state.time_ns, collision=collision)
         if not ignore_collision:
             name = self._hit(p)
             if name is not None:
