@@ -239,6 +239,11 @@ def simulate(
     maps: Annotated[Optional[list[str]], typer.Option("--maps", help="Map names (repeat the option); default: one map per style.")] = None,
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Episodes per map.")] = 8,
     seed: Annotated[int, typer.Option("--seed", help="Seeds the maps' episodes: the same seed gives the same files.")] = 0,
+    profile: Annotated[str, typer.Option("--profile", help="Episode profile: default (starts 60-300 m from the target), "
+                                         "quick (50-100 m, the `make curate` recording) or benchmark (50-270 m, the "
+                                         "`make train` / `make eval` sets).")] = "default",
+    split: Annotated[Optional[list[str]], typer.Option("--split", help="Record only the episodes of this split (repeat "
+                                                       "the option): train, test_seen, test_unseen_object, test_unseen_map.")] = None,
     workers: WorkersOpt = _default_workers(),
     quiet: QuietOpt = False,
 ) -> None:
@@ -246,10 +251,14 @@ def simulate(
 
     Episodes already on disk are kept (resume); a failed episode is retried with the next seed."""
     from aerialvla.sim.maps import DEFAULT_MAPS
+    from aerialvla.sim.simulate import PROFILES
     from aerialvla.sim.simulate import simulate as run_simulation
 
+    if profile not in PROFILES:
+        fail(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
     try:
-        report = run_simulation(out, maps or list(DEFAULT_MAPS), episodes, seed, workers, not quiet)
+        report = run_simulation(out, maps or list(DEFAULT_MAPS), episodes, seed, workers, not quiet,
+                                profile=PROFILES[profile], splits=split)
     except (AerialVLAError, KeyError, ValueError) as e:
         fail(str(e))
     typer.echo(report.summary())

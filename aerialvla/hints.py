@@ -60,3 +60,12 @@ def noisy_bearing(theta: float | None, sigma_deg: float, rng: np.random.Generato
     t = theta + float(rng.normal(0.0, sigma_deg))
     t = (t + 180.0) % 360.0 - 180.0
     return 180.0 if t == -180.0 else t
+
+
+def hint_at(position: ArrayLike, orientation_xyzw: ArrayLike, target: ArrayLike, *, noise_deg: float = 0.0,
+            rng: np.random.Generator | None = None) -> tuple[float | None, float | None, str]:
+    """(true bearing, bearing after the seeded noise, hint) for one pose: what the curation labels
+    a frame with and what the closed loop tells the policy at each step."""
+    true = bearing_deg(position, orientation_xyzw, target)
+    theta = noisy_bearing(true, noise_deg, rng) if rng is not None else true
+    return true, theta, hint_for_bearing(theta)

@@ -52,6 +52,13 @@ def encode_jpeg(image: np.ndarray, *, quality: int = 95, channels: Literal["bgr"
     return buf.tobytes()
 
 
+def mosaic_jpeg(front: np.ndarray, down: np.ndarray, *, size: int, mode: MosaicMode, quality: int) -> bytes:
+    """The mosaic JPEG exactly as a shard's `image` column holds it: what curation writes for a
+    recorded frame and what the closed loop shows the policy for a live one (both pass the views
+    as cv2 decodes PNGs, BGR)."""
+    return encode_jpeg(compose(front, down, size=size, mode=mode), quality=quality)
+
+
 def decode_jpeg_rgb(data: bytes) -> np.ndarray:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if img is None:

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from aerialvla.hints import bearing_deg, hint_for_bearing, noisy_bearing
+from aerialvla.hints import hint_at
 from aerialvla.prompt import build_prompt
 from pipeline.stage import KEPT, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, frame_seed, kept, part
@@ -27,11 +27,10 @@ class HintsStage(TrajectoryStage):
         frames = received.join(poses, on=["traj_id", "frame"], how="left")
         rows: list[dict[str, Any]] = []
         for r in frames.iter_rows(named=True):
-            true = bearing_deg((r["px"], r["py"], r["pz"]), (r["qx"], r["qy"], r["qz"], r["qw"]),
-                               (r["target_x"], r["target_y"], r["target_z"]))
             rng = np.random.default_rng(frame_seed(cfg["noise_seed"], r["traj_id"], r["frame"]))
-            theta = noisy_bearing(true, cfg["bearing_noise_deg"], rng)
-            hint = hint_for_bearing(theta)
+            true, theta, hint = hint_at((r["px"], r["py"], r["pz"]), (r["qx"], r["qy"], r["qz"], r["qw"]),
+                                        (r["target_x"], r["target_y"], r["target_z"]),
+                                        noise_deg=cfg["bearing_noise_deg"], rng=rng)
             rows.append({"traj_id": r["traj_id"], "frame": r["frame"], "bearing_true_deg": true, "bearing_deg": theta,
                          "hint": hint, "prompt": build_prompt(hint, r["description"]), "status": KEPT})
         schema = {"bearing_true_deg": pl.Float64, "bearing_deg": pl.Float64, "hint": pl.String, "prompt": pl.String}

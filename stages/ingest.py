@@ -22,6 +22,7 @@ import polars as pl
 from aerialvla import traveluav as tu
 from aerialvla.errors import LayoutError
 from aerialvla.geometry import quat_norm, wrap_angle, yaw_of
+from aerialvla.trajectory import choose_description, difficulty as difficulty_of, path_length, snap_target
 from pipeline.hashing import stable_hash
 from pipeline.runner import write_parquet_atomic
 from pipeline.stage import KEPT, QUARANTINED, RunContext, Stage, Task, TaskResult
@@ -75,21 +76,6 @@ def _dir_fingerprint(traj_dir: Path) -> str:
             if e.is_dir(follow_symlinks=False):
                 stack.append(Path(e.path))
     return h.hexdigest()
-
-
-def choose_description(descriptions: list[str], seed: int, traj_id: str) -> int:
-    """Seeded, recorded choice: the same seed and trajectory always pick the same description."""
-    digest = hashlib.sha256(f"{seed}:{traj_id}".encode()).digest()
-    return int.from_bytes(digest[:8], "big") % len(descriptions)
-
-
-def snap_target(target: tuple[float, float, float], spawn_points: list[list[float]]) -> tuple[float, float, float]:
-    """The official evaluation's target: the spawn-area object position nearest mark.json's."""
-    if not spawn_points:
-        return target
-    pts = np.asarray(spawn_points, dtype=np.float64)
-    i = int(np.argmin(np.linalg.norm(pts - np.asarray(target), axis=1)))
-    return tuple(float(v) for v in pts[i])  # type: ignore[return-value]
 
 
 class IngestStage(Stage):
@@ -265,9 +251,8 @@ def _ingest(traj_dir: Path, ctx: RunContext, task: Task, frames: dict[int, dict[
     logs, log_errors = _read_logs(traj_dir, ctx.source_root)
     poses = {t: lt for t, lt in logs.items() if _pose_error(lt, tol) is None}
     path_ticks = sorted(poses)
-    positions = np.array([poses[t].position for t in path_ticks], dtype=np.float64).reshape(-1, 3)
-    gt_len = float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum()) if len(positions) > 1 else 0.0
-    difficulty = "easy" if gt_len <= cfg["easy_max_path_m"] else "hard"
+    gt_len = path_length([poses[t].position for t in path_ticks])
+    difficulty = difficulty_of(gt_len, cfg["easy_max_path_m"])
     rates = _yaw_rates(poses, dt)
     missing_cams = [c for c in (FRONT, DOWN) if not (traj_dir / c).is_dir()]
 

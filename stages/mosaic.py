@@ -7,7 +7,7 @@ from typing import Any
 import polars as pl
 
 from aerialvla.errors import LayoutError
-from aerialvla.mosaic import compose, encode_jpeg
+from aerialvla.mosaic import mosaic_jpeg
 from aerialvla.traveluav import decode_png
 from pipeline.stage import KEPT, QUARANTINED, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, kept, part
@@ -34,6 +34,6 @@ class MosaicStage(TrajectoryStage):
                     break
             if len(views) < 2:
                 continue
-            image = compose(views[0], views[1], size=cfg["size"], mode=cfg["mode"])
-            rows.append(row | {"mosaic": encode_jpeg(image, quality=cfg["quality"]), "status": KEPT})
+            jpeg = mosaic_jpeg(views[0], views[1], size=cfg["size"], mode=cfg["mode"], quality=cfg["quality"])
+            rows.append(row | {"mosaic": jpeg, "status": KEPT})
         return TaskResult(part(rows, {"mosaic": pl.Binary}))

@@ -32,7 +32,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from collections.abc import Sequence
+from collections.abc import Collection, Mapping, Sequence
 
 import numpy as np
 from tqdm import tqdm
@@ -86,6 +86,15 @@ QUICK_PROFILE = EpisodeProfile(
     pilot=PilotProfile(speed=(5.0, 8.0), altitude=(14.0, 20.0), climb_rate=(3.0, 4.0), descent_rate=(3.0, 4.0),
                        reaction_delay=(0.5, 2.0), hover=(0.2, 0.5), ceiling=30.0),
 )
+
+
+# The embedded benchmark: `make train` records its training set and `make eval` its evaluation set
+# from this one profile, with different seeds, so the closed loop flies episodes of the training
+# distribution that training never saw. Starts up to 270 m away make some episodes hard (the
+# ground-truth path, climb and descent included, over 250 m).
+BENCHMARK_PROFILE = EpisodeProfile(start_distance=(50.0, 270.0), pilot=QUICK_PROFILE.pilot)
+PROFILES: dict[str, EpisodeProfile] = {"default": EpisodeProfile(), "quick": QUICK_PROFILE, "benchmark": BENCHMARK_PROFILE}
+TEST_SPLITS = ("test_seen", "test_unseen_object", "test_unseen_map")
 
 
 def episode_uuid(seed: int, map_name: str, index: int) -> str:
@@ -222,25 +231,32 @@ def _image_frames(traj_dir: Path) -> int:
 def simulate(
     out_dir: Path,
     maps: Sequence[str] = DEFAULT_MAPS,
-    episodes: int = DEFAULT_EPISODES,
+    episodes: int | Mapping[str, int] = DEFAULT_EPISODES,
     seed: int = DEFAULT_SEED,
     workers: int = 1,
     progress: bool = True,
     *,
     profile: EpisodeProfile = EpisodeProfile(),
+    splits: Collection[str] | None = None,
 ) -> SimulationReport:
-    """Record `episodes` episodes per map into `out_dir` (resuming), then write the split files."""
+    """Record episode indices 0 .. episodes-1 of each map into `out_dir` (resuming), then write the
+    split files. `episodes` is one count for every map or a count per map; with `splits`, only the
+    indices whose split (`split_of`) is listed are recorded, the others are not even drawn, so a
+    test set costs no training episodes and keeps the indices (and seeds) an unfiltered run has."""
     t0 = time.monotonic()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     for m in maps:
         style_of(m)  # unknown map names fail here, before any work
+    if splits is not None and (unknown := set(splits) - set(SPLITS)):
+        raise ValueError(f"unknown split(s) {sorted(unknown)}; choose from {', '.join(SPLITS)}")
+    wanted = [(m, i) for m in maps for i in range(episodes[m] if isinstance(episodes, Mapping) else episodes)
+              if splits is None or split_of(m, i) in splits]
     todo: list[tuple[str, int, str]] = []
     present: list[tuple[str, int, str]] = []
-    for m in maps:
-        for i in range(episodes):
-            uid = episode_uuid(seed, m, i)
-            (present if (out_dir / m / uid).is_dir() else todo).append((m, i, uid))
+    for m, i in wanted:
+        uid = episode_uuid(seed, m, i)
+        (present if (out_dir / m / uid).is_dir() else todo).append((m, i, uid))
     results: dict[tuple[str, int], EpisodeResult] = {}
     failures: list[EpisodeResult] = []
     bar = tqdm(total=len(todo), desc="simulate", unit="episode", disable=not progress, file=sys.stderr)
@@ -257,24 +273,24 @@ def simulate(
     bar.close()
     failures.sort(key=lambda r: (list(maps).index(r.map_name), r.index, r.attempt))
     splits: dict[str, list[tuple[str, int]]] = {s: [] for s in (*SPLITS, "test_unseen")}
+    split_entries: dict[str, list[tuple[str, int]]] = {s: [] for s in (*SPLITS, "test_unseen")}
     missing = []
-    for m in maps:
-        for i in range(episodes):
-            uid = episode_uuid(seed, m, i)
-            traj = out_dir / m / uid
-            if not traj.is_dir():
-                missing.append((m, i))
-                continue
-            split = split_of(m, i)
-            entry = (f"{m}/{uid}", _image_frames(traj))
-            splits[split].append(entry)
-            if split.startswith("test_unseen_"):
-                splits["test_unseen"].append(entry)
-    write_split_files(out_dir, splits)
+    for m, i in wanted:
+        uid = episode_uuid(seed, m, i)
+        traj = out_dir / m / uid
+        if not traj.is_dir():
+            missing.append((m, i))
+            continue
+        split = split_of(m, i)
+        entry = (f"{m}/{uid}", _image_frames(traj))
+        split_entries[split].append(entry)
+        if split.startswith("test_unseen_"):
+            split_entries["test_unseen"].append(entry)
+    write_split_files(out_dir, split_entries)
     written = [results[k] for k in sorted(results, key=lambda k: (list(maps).index(k[0]), k[1]))]
-    return SimulationReport(out_dir=out_dir, requested=len(maps) * episodes, written=written,
+    return SimulationReport(out_dir=out_dir, requested=len(wanted), written=written,
                             present=present, failures=failures, missing=missing,
-                            splits=splits, wall_s=time.monotonic() - t0)
+                            splits=split_entries, wall_s=time.monotonic() - t0)
 
 
 def _collect(results: dict[tuple[str, int], EpisodeResult], failures: list[EpisodeResult], key: tuple[str, int],

@@ -151,3 +151,23 @@ def test_default_recording_is_small(tmp_path):
     splits = tu.read_split_files(out)
     assert {k: len(v) for k, v in splits.items()} == {
         "train": 12, "test_seen": 2, "test_unseen": 10, "test_unseen_object": 2, "test_unseen_map": 8}
+
+
+def test_a_split_filter_records_only_that_split_with_the_unfiltered_indices(tmp_path):
+    # CityBlocks indices 0..5 are train, train, test_seen, train, train, test_unseen_object.
+    report = sim.simulate(tmp_path, ["CityBlocks"], 6, 5, 1, progress=False, profile=TINY,
+                          splits=["test_seen", "test_unseen_object"])
+    assert report.requested == 2 and report.missing == [] and [r.index for r in report.written] == [2, 5]
+    assert sorted(p.name for p in (tmp_path / "CityBlocks").iterdir()) == sorted(
+        [sim.episode_uuid(5, "CityBlocks", 2), sim.episode_uuid(5, "CityBlocks", 5)])
+    assert {k: len(v) for k, v in report.splits.items()} == {
+        "train": 0, "test_seen": 1, "test_unseen_object": 1, "test_unseen_map": 0, "test_unseen": 1}
+    assert json.loads((tmp_path / "trainset.json").read_text()) == []
+
+
+def test_per_map_episode_counts_and_an_unknown_split_is_refused(tmp_path):
+    report = sim.simulate(tmp_path, ["CityBlocks", "ForestPark"], {"CityBlocks": 0, "ForestPark": 1}, 5, 1,
+                          progress=False, profile=TINY)
+    assert report.requested == 1 and [(r.map_name, r.index) for r in report.written] == [("ForestPark", 0)]
+    with pytest.raises(ValueError, match="unknown split"):
+        sim.simulate(tmp_path, ["CityBlocks"], 1, 5, 1, progress=False, profile=TINY, splits=["val"])

@@ -1,0 +1,42 @@
+"""Per-trajectory rules the curation and the closed loop share: the target (snapped to the
+spawn-area table as the benchmark's evaluation does), the seeded description, the ground-truth
+path length and the easy/hard rule."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+EASY_MAX_PATH_M = 250.0  # the benchmark's rule: full ground-truth path length <= 250 m is easy
+
+
+def choose_description(descriptions: Sequence[str], seed: int, traj_id: str) -> int:
+    """Seeded, recorded choice: the same seed and trajectory always pick the same description
+    (the official tool's choice has no working seed)."""
+    digest = hashlib.sha256(f"{seed}:{traj_id}".encode()).digest()
+    return int.from_bytes(digest[:8], "big") % len(descriptions)
+
+
+def snap_target(target: Sequence[float], spawn_points: Sequence[Sequence[float]]) -> tuple[float, float, float]:
+    """The official evaluation's target: the spawn-area object position nearest mark.json's
+    (mark.json's own position when the map has no table)."""
+    if not len(spawn_points):
+        return tuple(float(v) for v in target)  # type: ignore[return-value]
+    pts = np.asarray(spawn_points, dtype=np.float64)
+    i = int(np.argmin(np.linalg.norm(pts - np.asarray(target, dtype=np.float64), axis=1)))
+    return tuple(float(v) for v in pts[i])  # type: ignore[return-value]
+
+
+def path_length(positions: ArrayLike) -> float:
+    """Sum of 3D steps between consecutive positions (N, 3): the benchmark's L (over every log
+    tick of a demonstration) and P (over every log sample of a flown episode)."""
+    p = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+
+
+def difficulty(gt_path_length_m: float, easy_max_m: float = EASY_MAX_PATH_M) -> str:
+    """'easy' when the full ground-truth length is <= easy_max_m (not L - 20), else 'hard'."""
+    return "easy" if gt_path_length_m <= easy_max_m else "hard"

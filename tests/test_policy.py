@@ -1,0 +1,25 @@
+import pytest
+
+from aerialvla.policy import CheckpointError, Observation, PolicySpecError, load_policy
+from aerialvla.mosaic import mosaic_jpeg, decode_jpeg_rgb
+import numpy as np
+
+
+def test_unknown_spec_and_a_file_are_refused_with_named_errors(tmp_path):
+    with pytest.raises(PolicySpecError, match="unknown policy 'walk'"):
+        load_policy("walk")
+    f = tmp_path / "weights.bin"
+    f.write_bytes(b"x")
+    with pytest.raises(CheckpointError, match="is a file, not a checkpoint folder"):
+        load_policy(str(f))
+
+
+def test_observation_decodes_the_shard_jpeg():
+    front = np.full((256, 256, 3), (0, 0, 255), np.uint8)  # BGR red
+    down = np.full((256, 256, 3), (255, 0, 0), np.uint8)  # BGR blue
+    jpeg = mosaic_jpeg(front, down, size=224, mode="direct", quality=95)
+    obs = Observation(step=0, image_jpeg=jpeg, prompt="p", hint="")
+    rgb = obs.image_rgb()
+    assert rgb.shape == (224, 224, 3)
+    assert (rgb[:100, :, 0] > 240).all() and (rgb[124:, :, 2] > 240).all()  # red over blue, RGB order
+    assert np.array_equal(rgb, decode_jpeg_rgb(jpeg))
