@@ -95,6 +95,8 @@ QUICK_PROFILE = EpisodeProfile(
 BENCHMARK_PROFILE = EpisodeProfile(start_distance=(50.0, 270.0), pilot=QUICK_PROFILE.pilot)
 PROFILES: dict[str, EpisodeProfile] = {"default": EpisodeProfile(), "quick": QUICK_PROFILE, "benchmark": BENCHMARK_PROFILE}
 TEST_SPLITS = ("test_seen", "test_unseen_object", "test_unseen_map")
+TRAIN_SEED = 7001  # the `make train` recording (train split only)
+EVAL_SEED = 7002  # the `make eval` recording (test splits only): other episodes, other uuids
 
 
 def episode_uuid(seed: int, map_name: str, index: int) -> str:
