@@ -26,8 +26,10 @@ app = typer.Typer(
 stage_app = typer.Typer(help="Run one curation stage alone (its upstream stages must have completed in --out).",
                         no_args_is_help=True)
 sim_app = typer.Typer(help="The embedded AirSim-protocol world.", no_args_is_help=True)
+export_app = typer.Typer(help="Write a curated run in another tool's dataset format.", no_args_is_help=True)
 app.add_typer(stage_app, name="stage")
 app.add_typer(sim_app, name="sim")
+app.add_typer(export_app, name="export")
 
 DEFAULT_EMBEDDED = Path("data/embedded")
 DEFAULT_RUNS = Path("runs")
@@ -231,6 +233,38 @@ def card(
     except (AerialVLAError, FileNotFoundError, KeyError) as e:
         fail(f"{run} is not a completed run: {e}")
     typer.echo(f"wrote {path}")
+
+
+@export_app.command("lerobot")
+def export_lerobot(
+    run: Annotated[Path, typer.Argument(help="A run folder written by `curate` (it must pass `validate`).")],
+    out: Annotated[Optional[Path], typer.Option("--out", help="The dataset folder to write (an earlier export there is "
+                                                "replaced). Default: RUN/lerobot, or RUN/lerobot-SPLIT with --split.")] = None,
+    repo_id: Annotated[Optional[str], typer.Option("--repo-id", help="NAMESPACE/NAME to load it by, "
+                                                   "`LeRobotDataset(NAME, root=DIR)`. Default: aerialvla/DATASET (the run's dataset name).")] = None,
+    split: Annotated[Optional[list[str]], typer.Option("--split", help="Export only this split (repeat the option). "
+                                                       "Default: every split, recorded as episode ranges in info.json.")] = None,
+    file_mb: Annotated[float, typer.Option("--file-mb", min=0.001, help="Start a new data file when the next episode "
+                                           "would pass this many MiB (LeRobot's default 100).")] = 100.0,
+    quiet: QuietOpt = False,
+) -> None:
+    """Export a run as a LeRobot v3.0 dataset: one episode per trajectory at 2 fps.
+
+    Features: the mosaic (an image), `observation.state` (x, y, z, yaw), `action` (dx, dz, dpsi),
+    `label.bins`, `label.text`, `label.land`, `label.evasion`, `source.frame` (the log tick); the task
+    is the prompt's instruction and description. `frame_index` counts exported frames, so frames the
+    curation dropped leave no gap; `timestamp` = frame_index / 2."""
+    from aerialvla.export.lerobot import export_lerobot as write_export
+
+    target = out or run / ("lerobot" if not split else "lerobot-" + "-".join(split))
+    try:
+        report = write_export(run, target, repo_id=repo_id, splits=split, data_file_mb=file_mb, progress=not quiet)
+    except (AerialVLAError, OSError) as e:
+        fail(str(e))
+    ranges = ", ".join(f"{s} {r}" for s, r in report.splits.items())
+    typer.echo(f"wrote {target}: {report.episodes} episodes ({ranges}), {report.frames} frames, {report.tasks} tasks, "
+               f"{report.data_files} data file(s)")
+    typer.echo(f"load with: LeRobotDataset({report.repo_id!r}, root={str(target)!r})")
 
 
 @app.command()

@@ -21,6 +21,7 @@ import polars as pl
 from matplotlib.figure import Figure
 
 from aerialvla.actions import AXES, N_BINS, preset
+from aerialvla.hf_features import card_features_yaml
 from aerialvla.hints import HINTS
 from aerialvla.shard_schema import SHARD_SCHEMA
 from aerialvla.config import IMAGE_STEP_S
@@ -236,6 +237,9 @@ def _front_matter(run: _Run) -> str:
     for split in _splits(m):
         lines.append(f"  - split: {json.dumps(split)}")
         lines += _yaml_list("path", _shard_paths(m, split, "parquet"), indent="    ")
+    # the shards' columns as `datasets` features, so that load_dataset(RUN) decodes `image` as an Image
+    lines += ["dataset_info:", '  config_name: "default"', "  features:",
+              *card_features_yaml(SHARD_SCHEMA, image_columns={"image"}, indent="  ")]
     lines.append("---")
     return "\n".join(lines)
 

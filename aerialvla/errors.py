@@ -20,3 +20,7 @@ class ShardFormatError(AerialVLAError, ValueError):
 
 class FrameIndexError(AerialVLAError, IndexError):
     """A frame index outside the rows a shard holds."""
+
+
+class ExportError(AerialVLAError, ValueError):
+    """A run cannot be exported (incomplete, failing `validate`, unknown split), or the output folder is unusable."""
