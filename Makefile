@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 
-.PHONY: setup curate test test-all bench clean
+.PHONY: setup curate test test-all test-lerobot bench clean
 
 setup: $(STAMP)
 
@@ -27,10 +27,32 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# LeRobot 0.4.4 (the last release for Python 3.11) requires torch < 2.11 and the project pins 2.13.0,
+# so its loading check runs in an environment of its own (about 8 GB: torch 2.10 with CUDA libraries),
+# opt-in, never in `make test`: the project's environment simulates, curates and exports, then
+# .venv-lerobot loads the export with LeRobotDataset and compares it with the source shards.
+LEROBOT_VENV  := .venv-lerobot
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
+LEROBOT_CHECK := build/lerobot-check
+
+$(LEROBOT_STAMP):
+	$(PY) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/pip install --quiet --upgrade pip
+	$(LEROBOT_VENV)/bin/pip install --quiet lerobot==0.4.4 datasets==4.8.5 pytest pytest-timeout
+	touch $(LEROBOT_STAMP)
+
+test-lerobot: $(STAMP) $(LEROBOT_STAMP)
+	rm -rf $(LEROBOT_CHECK)
+	$(BIN)/aerialvla-data simulate --out $(LEROBOT_CHECK)/source --maps CityBlocks --episodes 4 --profile quick --quiet
+	$(BIN)/aerialvla-data curate --source $(LEROBOT_CHECK)/source --out $(LEROBOT_CHECK)/run --card-dir $(LEROBOT_CHECK)/cards --quiet
+	$(BIN)/aerialvla-data export lerobot $(LEROBOT_CHECK)/run --out $(LEROBOT_CHECK)/lerobot --repo-id aerialvla/check --quiet
+	AERIALVLA_LEROBOT_CHECK=$(LEROBOT_CHECK) $(LEROBOT_VENV)/bin/python -m pytest -q --noconftest -p no:cacheprovider \
+		tests/export/test_lerobot_load.py
+
 bench: $(STAMP)
 	$(BIN)/python scripts/bench.py
 	$(BIN)/python scripts/bench_sim_render.py
 	$(BIN)/python scripts/bench_sim_rpc.py
 
 clean:
-	rm -rf runs/ data/embedded/
+	rm -rf runs/ data/embedded/ build/

@@ -133,7 +133,8 @@ def export_lerobot(run: Path, out: Path, *, repo_id: str | None = None, splits: 
     tmp = out.parent / f".{out.name}.{os.getpid()}.tmp"
     tmp.mkdir(parents=True)
     try:
-        report = _write(source, tmp, repo_id, data_file_mb, files_per_chunk, progress)
+        report = write_dataset(source, tmp, repo_id=repo_id, data_file_mb=data_file_mb,
+                               files_per_chunk=files_per_chunk, progress=progress)
         _publish(tmp, out)
     finally:
         if tmp.exists():
@@ -208,8 +209,9 @@ class _Episode:
     image_bytes: int
 
 
-def _write(source: RunSource, root: Path, repo_id: str, data_file_mb: float, files_per_chunk: int,
-           progress: bool) -> ExportReport:
+def write_dataset(source: RunSource, root: Path, *, repo_id: str, data_file_mb: float = DATA_FILE_MB,
+                  files_per_chunk: int = CHUNKS_SIZE, progress: bool = False) -> ExportReport:
+    """Write the dataset's files into the (new, empty) folder `root`."""
     from tqdm import tqdm
 
     size = int(source.manifest["config"]["mosaic"]["size"])
