@@ -53,6 +53,7 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench.py
 	$(BIN)/python scripts/bench_sim_render.py
 	$(BIN)/python scripts/bench_sim_rpc.py
+	$(BIN)/python scripts/bench_export.py
 
 clean:
 	rm -rf runs/ data/embedded/ build/

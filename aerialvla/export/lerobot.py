@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -39,7 +40,6 @@ from aerialvla.errors import ExportError, ShardFormatError
 from aerialvla.export.source import RunSource, iter_trajectories, open_run
 from aerialvla.export.stats import PixelHistogram, to_json, vector_stats
 from aerialvla.hf_features import parquet_metadata
-from aerialvla.mosaic import decode_jpeg_rgb
 from aerialvla.prompt import build_prompt, task_text
 
 CODEBASE_VERSION = "v3.0"
@@ -284,12 +284,14 @@ def _episode(rows: pa.Table, shard: str, episode: int, first_index: int, task_in
     shape = next(f.shape for f in feats if f.key == IMAGE_KEY)
     pixels = PixelHistogram()
     images = rows.column("image").combine_chunks()
-    for i, jpeg in enumerate(images.to_pylist()):
-        rgb = decode_jpeg_rgb(jpeg)
-        if rgb.shape != shape:
+    jpegs = images.to_pylist()
+    for i, jpeg in enumerate(jpegs):
+        bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None or bgr.shape != shape:
+            found = "not a decodable JPEG" if bgr is None else f"{bgr.shape}"
             raise ShardFormatError(f"{shard}: {cols['traj_id'][i]} tick {cols['frame'][i]}: mosaic is "
-                                   f"{rgb.shape}, the run's config says {shape}")
-        pixels.add(rgb)
+                                   f"{found}, the run's config says {shape}")
+        pixels.add(bgr, channels="bgr")
 
     position = np.asarray(rows.column("position").to_pylist(), dtype=np.float64).reshape(n, 3)
     frame_index = np.arange(n, dtype=np.int64)
@@ -318,7 +320,7 @@ def _episode(rows: pa.Table, shard: str, episode: int, first_index: int, task_in
     table = pa.table({f.key: arrays[f.key] for f in feats}, schema=pa.schema([(f.key, f.arrow) for f in feats]))
     stats = {f.key: pixels.stats() if f.dtype == "image" else vector_stats(vectors[f.key]) for f in feats if f.has_stats}
     return _Episode(table, episode_tasks, stats, {k: vectors[k] for k in stats if k != IMAGE_KEY}, pixels,
-                    sum(len(b) for b in images.to_pylist()))
+                    sum(len(b) for b in jpegs))
 
 
 def _tasks_table(task_index: dict[str, int]) -> pa.Table:

@@ -10,13 +10,15 @@ std is the population one (ddof 0), as LeRobot's.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
+import cv2
 import numpy as np
 
 QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
 QUANTILE_KEYS = tuple(f"q{round(q * 100):02d}" for q in QUANTILES)
 STAT_KEYS = ("min", "max", "mean", "std", "count", *QUANTILE_KEYS)
+FLOAT32_EXACT_PIXELS = 2**24  # cv2.calcHist counts in float32: exact below this many pixels per image
 
 
 def vector_stats(values: np.ndarray) -> dict[str, np.ndarray]:
@@ -38,12 +40,17 @@ class PixelHistogram:
         self.counts = np.zeros((channels, 256), dtype=np.int64)
         self.frames = 0
 
-    def add(self, image: np.ndarray) -> None:
-        """image: (height, width, channels) uint8."""
+    def add(self, image: np.ndarray, *, channels: Literal["rgb", "bgr"] = "rgb") -> None:
+        """image: (height, width, 3) uint8, channels in the named order (cv2 decodes BGR); counted as RGB."""
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != len(self.counts):
             raise ValueError(f"expected a (h, w, {len(self.counts)}) uint8 image, got {image.dtype} {image.shape}")
+        fast = image.shape[0] * image.shape[1] < FLOAT32_EXACT_PIXELS
         for c in range(len(self.counts)):
-            self.counts[c] += np.bincount(image[..., c].ravel(), minlength=256)
+            src = c if channels == "rgb" else len(self.counts) - 1 - c
+            if fast:
+                self.counts[c] += cv2.calcHist([image], [src], None, [256], [0, 256]).ravel().astype(np.int64)
+            else:
+                self.counts[c] += np.bincount(image[..., src].ravel(), minlength=256)
         self.frames += 1
 
     def merge(self, other: PixelHistogram) -> None:

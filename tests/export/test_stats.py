@@ -82,3 +82,19 @@ def test_pixel_histogram_boundaries() -> None:
         hist.add(np.zeros((2, 2, 3), dtype=np.float32))
     with pytest.raises(ValueError, match="no frames"):
         PixelHistogram().stats()
+
+
+def test_pixel_histogram_channel_order_and_both_counting_paths(monkeypatch) -> None:
+    import aerialvla.export.stats as stats
+
+    rng = np.random.default_rng(11)
+    rgb = rng.integers(0, 256, (13, 7, 3), dtype=np.uint8)
+    rgb[..., 0] = 3  # red differs from the other channels
+    as_rgb, as_bgr, slow = PixelHistogram(), PixelHistogram(), PixelHistogram()
+    as_rgb.add(rgb)
+    as_bgr.add(np.ascontiguousarray(rgb[..., ::-1]), channels="bgr")
+    monkeypatch.setattr(stats, "FLOAT32_EXACT_PIXELS", 1)  # every image takes the numpy path
+    slow.add(rgb)
+    expected = np.stack([np.bincount(rgb[..., c].ravel(), minlength=256) for c in range(3)])
+    assert (as_rgb.counts == expected).all() and (as_bgr.counts == expected).all() and (slow.counts == expected).all()
+    assert as_rgb.counts[0, 3] == 13 * 7
