@@ -46,8 +46,8 @@ test-lerobot: $(STAMP) $(LEROBOT_STAMP)
 	$(BIN)/aerialvla-data simulate --out $(LEROBOT_CHECK)/source --maps CityBlocks --episodes 4 --profile quick --quiet
 	$(BIN)/aerialvla-data curate --source $(LEROBOT_CHECK)/source --out $(LEROBOT_CHECK)/run --card-dir $(LEROBOT_CHECK)/cards --quiet
 	$(BIN)/aerialvla-data export lerobot $(LEROBOT_CHECK)/run --out $(LEROBOT_CHECK)/lerobot --repo-id aerialvla/check --quiet
-	AERIALVLA_LEROBOT_CHECK=$(LEROBOT_CHECK) $(LEROBOT_VENV)/bin/python -m pytest -q --noconftest -p no:cacheprovider \
-		tests/export/test_lerobot_load.py
+	AERIALVLA_LEROBOT_CHECK=$(LEROBOT_CHECK) HF_DATASETS_CACHE=$(LEROBOT_CHECK)/hf-cache \
+		$(LEROBOT_VENV)/bin/python -m pytest -q --noconftest -p no:cacheprovider tests/export/test_lerobot_load.py
 
 bench: $(STAMP)
 	$(BIN)/python scripts/bench.py

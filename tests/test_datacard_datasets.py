@@ -21,12 +21,11 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def load(path: Path, cache: Path):
-    return datasets.load_dataset(str(path), cache_dir=str(cache))
+    return datasets.load_dataset(str(path), cache_dir=str(cache))  # a cache of its own: nothing from the user's
 
 
 def test_load_dataset_reads_every_split_with_the_shard_features(run: Path, tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setenv("HF_HOME", str(tmp_path / "home"))  # nothing from the user's cache
     ds = load(run, tmp_path / "cache")
     manifest = json.loads((run / "manifest.json").read_text())
     assert {s: ds[s].num_rows for s in ds} == {s: v["frames"] for s, v in manifest["splits"].items()} == {
@@ -46,7 +45,6 @@ def test_load_dataset_reads_every_split_with_the_shard_features(run: Path, tmp_p
 
 def test_load_dataset_reads_a_lerobot_export(run: Path, tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setenv("HF_HOME", str(tmp_path / "home"))
     out = tmp_path / "lerobot"
     export_lerobot(run, out)
     ds = load(out, tmp_path / "cache")

@@ -38,7 +38,7 @@ from aerialvla.actions import AXES
 from aerialvla.config import IMAGE_STEP_S
 from aerialvla.errors import ExportError, ShardFormatError
 from aerialvla.export.source import RunSource, iter_trajectories, open_run
-from aerialvla.export.stats import PixelHistogram, to_json, vector_stats
+from aerialvla.export.stats import STAT_KEYS, PixelHistogram, to_json, vector_stats
 from aerialvla.hf_features import parquet_metadata
 from aerialvla.prompt import build_prompt, task_text
 
@@ -204,7 +204,7 @@ class _Episode:
     table: pa.Table
     tasks: list[str]
     stats: dict[str, dict[str, np.ndarray]]
-    vectors: dict[str, np.ndarray]
+    vectors: dict[str, np.ndarray]  # every non-image feature with statistics, (frames, dims)
     pixels: PixelHistogram
     image_bytes: int
 
@@ -319,8 +319,7 @@ def _episode(rows: pa.Table, shard: str, episode: int, first_index: int, task_in
                              else pa.array(v.ravel()))
     table = pa.table({f.key: arrays[f.key] for f in feats}, schema=pa.schema([(f.key, f.arrow) for f in feats]))
     stats = {f.key: pixels.stats() if f.dtype == "image" else vector_stats(vectors[f.key]) for f in feats if f.has_stats}
-    return _Episode(table, episode_tasks, stats, {k: vectors[k] for k in stats if k != IMAGE_KEY}, pixels,
-                    sum(len(b) for b in jpegs))
+    return _Episode(table, episode_tasks, stats, vectors, pixels, sum(len(b) for b in jpegs))
 
 
 def _tasks_table(task_index: dict[str, int]) -> pa.Table:
@@ -353,7 +352,7 @@ def _episodes_table(episodes: list[dict[str, Any]], feats: Sequence[Feature]) ->
         if not f.has_stats:
             continue
         value: pa.DataType = {"image": f64, "float32": f64, "int64": i64, "bool": pa.bool_()}[f.dtype]
-        for stat in ("min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"):
+        for stat in STAT_KEYS:
             t = value if stat in ("min", "max") else (i64 if stat == "count" else f64)
             if f.dtype == "image" and stat != "count":
                 t = pa.list_(pa.list_(t))

@@ -16,7 +16,6 @@ import pyarrow.parquet as pq
 from aerialvla.errors import ExportError, ShardFormatError
 from aerialvla.traveluav import SPLIT_FILES
 
-
 # what an export reads of a manifest: `curate` writes all of them
 REQUIRED = ("toolkit", "dataset", "preset", "config", "config_hash", "splits", "shards")
 

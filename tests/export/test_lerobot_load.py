@@ -4,7 +4,8 @@ source shard rows: image pixels, action, task, labels, indices.
 Runs only in the environment `make test-lerobot` builds (.venv-lerobot: lerobot 0.4.4 requires
 torch < 2.11, the project pins 2.13), with `--noconftest`: nothing of aerialvla is importable
 there. The Makefile target simulates, curates and exports with the project's own environment
-first and names the folder in AERIALVLA_LEROBOT_CHECK (holding run/ and lerobot/).
+first and names the folder in AERIALVLA_LEROBOT_CHECK (holding run/ and lerobot/); it sets
+HF_HUB_OFFLINE=1 (nothing may be downloaded) and HF_DATASETS_CACHE inside that folder.
 """
 
 from __future__ import annotations
@@ -48,9 +49,7 @@ def source(folders: tuple[Path, Path]) -> dict[tuple[str, int], dict]:
 
 
 @pytest.fixture(scope="module")
-def dataset(folders: tuple[Path, Path], tmp_path_factory: pytest.TempPathFactory) -> LeRobotDataset:
-    os.environ["HF_HUB_OFFLINE"] = "1"  # a hub lookup would fail: nothing may be downloaded
-    os.environ["HF_DATASETS_CACHE"] = str(tmp_path_factory.mktemp("hf-cache"))
+def dataset(folders: tuple[Path, Path]) -> LeRobotDataset:
     return LeRobotDataset(REPO_ID, root=folders[1])
 
 
@@ -90,13 +89,12 @@ def test_samples_match_the_source_shard_rows(dataset: LeRobotDataset, source: di
 
 def test_dropped_frames_leave_no_gap(dataset: LeRobotDataset) -> None:
     """The check's recording has geofilter drops: ticks jump by more than 5 where frame_index does not."""
-    frame_index = dataset.hf_dataset["frame_index"]
-    ticks = dataset.hf_dataset["source.frame"]
-    episode = dataset.hf_dataset["episode_index"]
-    jumps = [(int(t1) - int(t0)) for t0, t1, e0, e1 in zip(ticks, ticks[1:], episode, episode[1:]) if int(e0) == int(e1)]
-    assert any(j > 5 for j in jumps), "the check needs a recording with dropped frames"
-    steps = [int(f1) - int(f0) for f0, f1, e0, e1 in zip(frame_index, frame_index[1:], episode, episode[1:]) if int(e0) == int(e1)]
-    assert set(steps) == {1}
+    frame_index = [int(f) for f in dataset.hf_dataset["frame_index"]]
+    ticks = [int(t) for t in dataset.hf_dataset["source.frame"]]
+    episode = [int(e) for e in dataset.hf_dataset["episode_index"]]
+    same = [i for i in range(len(episode) - 1) if episode[i] == episode[i + 1]]
+    assert any(ticks[i + 1] - ticks[i] > 5 for i in same), "the check needs a recording with dropped frames"
+    assert {frame_index[i + 1] - frame_index[i] for i in same} == {1}
 
 
 def test_delta_timestamps_and_episode_selection(folders: tuple[Path, Path], dataset: LeRobotDataset) -> None:
