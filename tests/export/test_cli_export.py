@@ -119,9 +119,7 @@ def test_run_without_kept_frames(run: Path, tmp_path: Path) -> None:
     m["shards"] = []
     (bad / "manifest.json").write_text(json.dumps(m))
     shutil.rmtree(bad / "shards")
-    r = invoke("export", "lerobot", bad)
-    assert r.exit_code == 2 and r.stderr.startswith("error: ")
-    assert len(r.stderr.splitlines()) == 1
+    one_error_line(invoke("export", "lerobot", bad), "has no kept frames to export")
 
 
 def test_bad_repo_id_and_unusable_out(run: Path, tmp_path: Path) -> None:
