@@ -20,14 +20,20 @@ def choose_description(descriptions: Sequence[str], seed: int, traj_id: str) -> 
     return int.from_bytes(digest[:8], "big") % len(descriptions)
 
 
+def nearest_index(point: Sequence[float], candidates: Sequence[Sequence[float]]) -> int:
+    """Index of the candidate nearest `point` (3D; the first of equals)."""
+    pts = np.asarray(candidates, dtype=np.float64).reshape(-1, 3)
+    if not len(pts):
+        raise ValueError("no candidate points")
+    return int(np.argmin(np.linalg.norm(pts - np.asarray(point, dtype=np.float64), axis=1)))
+
+
 def snap_target(target: Sequence[float], spawn_points: Sequence[Sequence[float]]) -> tuple[float, float, float]:
     """The official evaluation's target: the spawn-area object position nearest mark.json's
     (mark.json's own position when the map has no table)."""
     if not len(spawn_points):
         return tuple(float(v) for v in target)  # type: ignore[return-value]
-    pts = np.asarray(spawn_points, dtype=np.float64)
-    i = int(np.argmin(np.linalg.norm(pts - np.asarray(target, dtype=np.float64), axis=1)))
-    return tuple(float(v) for v in pts[i])  # type: ignore[return-value]
+    return tuple(float(v) for v in np.asarray(spawn_points[nearest_index(target, spawn_points)], dtype=np.float64))  # type: ignore[return-value]
 
 
 def path_length(positions: ArrayLike) -> float:

@@ -4,7 +4,13 @@
     <root>/<Map>/<uuid>/<camera>/NNNNNN.png        RGB, every 5th tick
     <root>/<Map>/<uuid>/<camera>_depth/NNNNNN.png  uint8 depth, value = d / 100 * 255
     <root>/<Map>/<uuid>/mark.json, object_description.json
+    <root>/<Map>/<uuid>/scene_objects.json        this toolkit's addition: every object the episode spawned
     split files: trainset.json, seen_valset.json, unseen_valset.json
+
+and the closed-loop evaluation's output in the benchmark's own layout (what its metric script reads):
+
+    <results>/<prefix><uuid>/log/NNNNNN.json, <camera>/NNNNNN.png, ori_info.json, object_description.json
+    <sources>/<Map>/<uuid>/merged_data.json       trajectory_raw_detailed: the source's every log tick
 
 Readers are tolerant where the reference marks a fact unverified (only state.position and
 state.orientation are relied on), and never follow a path out of the source root.
@@ -26,13 +32,18 @@ import cv2
 import numpy as np
 
 from aerialvla.errors import LayoutError
+from aerialvla.policy import SceneObjectSpec
 
 CAMERAS = ("frontcamera", "leftcamera", "rightcamera", "rearcamera", "downcamera")
 DEPTH_SUFFIX = "_depth"
 LOG_DIR = "log"
 MARK_FILE = "mark.json"
 DESCRIPTION_FILE = "object_description.json"
+SCENE_FILE = "scene_objects.json"
 SPAWN_AREA_FILE = "map_spawnarea_info.json"
+MERGED_FILE = "merged_data.json"
+ORI_INFO_FILE = "ori_info.json"
+SCENE_VERSION = 1
 LOG_PERIOD_S = 0.1  # implied by the dataset's folder name "replay_data_log0.1_image0.5" (unverified)
 IMAGE_EVERY = 5
 DEPTH_MAX_M = 100.0
@@ -87,8 +98,10 @@ def make_log_record(
     timestamp_ns: int | None = None,
     imu_angular_velocity: Sequence[float] | np.ndarray | None = None,
     imu_linear_acceleration: Sequence[float] | np.ndarray | None = None,
+    gps_location: Sequence[float] | np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """One `log/NNNNNN.json` record with the benchmark's field names."""
+    """One `log/NNNNNN.json` record with the benchmark's field names (`gps_location`
+    [lat, lon, alt] only when given: the recorder has none, the closed loop reads AirSim's)."""
     q = _vec(orientation_xyzw, 4)
     ts = int(timestamp_ns) if timestamp_ns is not None else int(round(tick * LOG_PERIOD_S * 1e9))
     has_collided, object_name = collision if collision is not None else (False, "")
@@ -100,8 +113,10 @@ def make_log_record(
         "angular_velocity": _vec(angular_velocity, 3),
         "angular_acceleration": _vec(angular_acceleration, 3),
         "collision": {"has_collided": bool(has_collided), "object_name": str(object_name)},
-        "timestamp": ts,
     }
+    if gps_location is not None:
+        state["gps_location"] = _vec(gps_location, 3)
+    state["timestamp"] = ts
     sensors: dict[str, Any] = {"state": state}
     if imu_angular_velocity is not None:
         from aerialvla.geometry import quat_to_matrix
@@ -172,6 +187,60 @@ class TrajectoryWriter:
 
     def write_descriptions(self, descriptions: Sequence[str]) -> None:
         _atomic_write_bytes(self.dir / DESCRIPTION_FILE, _json_bytes([str(d) for d in descriptions]))
+
+    def write_scene(self, objects: Sequence[SceneObjectSpec]) -> None:
+        """`scene_objects.json`: every object the episode spawned (target first), so a closed loop
+        can spawn the same scene again with simSpawnObject (name, asset, pose, scale)."""
+        rows = [{"name": o.name, "asset": o.asset, "role": "target" if o.is_target else "distractor",
+                 "position": _vec(o.position, 3), "orientation": _vec(o.orientation, 4), "scale": _vec(o.scale, 3)}
+                for o in objects]
+        _atomic_write_bytes(self.dir / SCENE_FILE, _json_bytes({"version": SCENE_VERSION, "objects": rows}))
+
+
+class EvalEpisodeWriter:
+    """One closed-loop episode folder in the benchmark's results layout (evaluation.md):
+    `log/NNNNNN.json` for every sample, `<camera>/NNNNNN.png` where the sample carried images,
+    `ori_info.json` pointing at the folder holding the source's merged_data.json, and the
+    source's `object_description.json`."""
+
+    def __init__(self, folder: Path) -> None:
+        self.dir = Path(folder)
+
+    def write_log(self, index: int, record: Mapping[str, Any]) -> None:
+        _atomic_write_bytes(self.dir / LOG_DIR / f"{index:06d}.json", _json_bytes(record))
+
+    def write_png(self, camera: str, index: int, png: bytes) -> None:
+        """PNG bytes exactly as the simulator sent them (no re-encoding)."""
+        if camera not in CAMERAS and camera.removesuffix(DEPTH_SUFFIX) not in CAMERAS:
+            raise LayoutError(f"unknown camera folder {camera!r}; expected one of {CAMERAS} (or their _depth twins)")
+        _atomic_write_bytes(self.dir / camera / f"{index:06d}.png", png)
+
+    def write_ori_info(self, source_dir: Path) -> None:
+        """`{"ori_traj_dir": ...}`: absolute, as the benchmark writes it (its metric script opens the
+        path as given, so a relative one would only work from one working directory)."""
+        _atomic_write_bytes(self.dir / ORI_INFO_FILE, _json_bytes({"ori_traj_dir": os.path.abspath(source_dir)}))
+
+    def write_descriptions(self, descriptions: Sequence[str]) -> None:
+        _atomic_write_bytes(self.dir / DESCRIPTION_FILE, _json_bytes([str(d) for d in descriptions]))
+
+
+def write_merged_data(folder: Path, ticks: Sequence[LogTick], image_ticks: Sequence[int], instruction: str) -> Path:
+    """`merged_data.json` as the benchmark's tools generate it: `trajectory_raw_detailed` (position and
+    orientation of every log tick, in tick order: what the metric script reads), `trajectory_raw` and
+    `index` (the image ticks), `length`, and the instruction in `conversations`."""
+    by_tick = {t.tick: t for t in ticks}
+    detailed = [{"position": list(t.position), "orientation": list(t.orientation)} for t in ticks]
+    raw = [{"position": list(by_tick[k].position), "orientation": list(by_tick[k].orientation)} for k in image_ticks]
+    merged = {
+        "trajectory_raw": raw,
+        "trajectory_raw_detailed": detailed,
+        "index": list(image_ticks),
+        "length": len(image_ticks),
+        "conversations": [{"from": "human", "value": instruction}, {"from": "gpt", "value": ""}],
+    }
+    path = Path(folder) / MERGED_FILE
+    _atomic_write_bytes(path, (json.dumps(merged) + "\n").encode())
+    return path
 
 
 def write_split_files(directory: Path, splits: Mapping[str, Sequence[tuple[str, int]]]) -> list[Path]:
@@ -357,6 +426,57 @@ def read_descriptions(traj_dir: Path) -> list[str]:
     return out
 
 
+def read_scene(traj_dir: Path) -> tuple[SceneObjectSpec, ...] | None:
+    """The episode's spawned objects from `scene_objects.json`; None for a recording without one
+    (older embedded recordings, the TravelUAV download)."""
+    path = traj_dir / SCENE_FILE
+    if not path.is_file():
+        return None
+    try:
+        data = read_json(path)
+        rows = data["objects"]
+        out = tuple(SceneObjectSpec(
+            name=str(r["name"]), asset=str(r["asset"]),
+            position=_floats(r["position"], 3, "scene position"),  # type: ignore[arg-type]
+            orientation=_floats(r["orientation"], 4, "scene orientation"),  # type: ignore[arg-type]
+            scale=_floats(r["scale"], 3, "scene scale"),  # type: ignore[arg-type]
+            is_target=r["role"] == "target") for r in rows)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise LayoutError(f"{SCENE_FILE} is not valid JSON") from None
+    except (KeyError, TypeError):
+        raise LayoutError(f"{SCENE_FILE} lacks objects[].name/asset/role/position/orientation/scale") from None
+    if sum(o.is_target for o in out) != 1:
+        raise LayoutError(f"{SCENE_FILE} must name exactly one target, it names {sum(o.is_target for o in out)}")
+    return out
+
+
+def read_mark(traj_dir: Path) -> dict[str, Any]:
+    """mark.json as a dict (validated like `read_mark_target`)."""
+    read_mark_target(traj_dir)
+    return read_json(traj_dir / MARK_FILE)
+
+
+def read_log_ticks(traj_dir: Path) -> list[LogTick]:
+    """Every log record of a trajectory in tick order; LayoutError naming the first bad file."""
+    files = list_ticks(traj_dir / LOG_DIR, ".json")
+    if not files:
+        raise LayoutError(f"{traj_dir / LOG_DIR} holds no log record")
+    out = []
+    for tick in sorted(files):
+        if len(files[tick]) > 1:
+            raise LayoutError(f"log tick {tick} has {len(files[tick])} files ({', '.join(p.name for p in files[tick])})")
+        path = files[tick][0]
+        try:
+            out.append(parse_log_record(tick, read_json(path)))
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+            raise LayoutError(f"log record {path} cannot be read as JSON") from None
+        except LayoutError as e:
+            raise LayoutError(f"log record {path}: {e}") from None
+        if not all(math.isfinite(v) for v in out[-1].position + out[-1].orientation):
+            raise LayoutError(f"log record {path}: position or orientation is not finite")
+    return out
+
+
 def read_split_files(directory: Path) -> dict[str, list[str]]:
     """split name -> the `<Map>/<uuid>` keys its file names (in file order, deduplicated).
 
@@ -385,6 +505,22 @@ def read_split_files(directory: Path) -> dict[str, list[str]]:
     return out
 
 
+# The most specific split wins when a trajectory is named twice (the benchmark's unseen file mixes
+# unseen-object and unseen-map episodes; the embedded world's refined files tell them apart).
+SPLIT_PRIORITY = ("test_unseen_map", "test_unseen_object", "test_unseen", "test_seen", "train")
+# The maps the benchmark's metric script counts as unseen scenes (utils/metric.py split_data).
+UNSEEN_SCENE_MAPS = ("Carla_Town03", "ModularPark")
+
+
+def split_of_trajectories(names: Mapping[str, Sequence[str]]) -> dict[str, str]:
+    """`<Map>/<uuid>` -> its split, from `read_split_files`' output, the most specific first."""
+    out: dict[str, str] = {}
+    for split in reversed(SPLIT_PRIORITY):
+        for key in names.get(split, []):
+            out[key] = split
+    return out
+
+
 def read_spawn_areas(path: Path) -> dict[str, list[tuple[float, float, float]]]:
     """map -> object positions from `map_spawnarea_info.json` (fields 9:12 of each 18-field array)."""
     try:
@@ -401,6 +537,48 @@ def read_spawn_areas(path: Path) -> dict[str, list[tuple[float, float, float]]]:
                 raise LayoutError(f"spawn-area table {path}: {map_name}[{i}] has fewer than 12 fields")
             pts.append(_floats(a[9:12], 3, f"{map_name}[{i}] object xyz"))
         out[map_name] = pts  # type: ignore[assignment]
+    return out
+
+
+@dataclass(frozen=True)
+class SpawnArea:
+    """One 18-field entry of `map_spawnarea_info.json` (box min xyz, box max xyz, euler, object
+    xyz [9:12], quaternion w x y z [12:16], asset name [16], scale [17])."""
+
+    key: tuple[float, float, float]  # where the benchmark measures the distance from mark.json's target
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]  # (x, y, z, w)
+    asset: str
+    scale: float
+
+
+def read_spawn_objects(path: Path) -> dict[str, list[SpawnArea]]:
+    """map -> the spawnable entries of `map_spawnarea_info.json`, as the benchmark's evaluation
+    uses them: entries with fewer than 18 fields are skipped (as it skips them); the key is the
+    box's min corner + (1, 1, 0.5), the point the benchmark snaps mark.json's target to
+    (src/vlnce_src/env_uav.py find_closest_area), not the object position."""
+    try:
+        data = read_json(path)
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise LayoutError(f"spawn-area table {path} cannot be read: {e}") from None
+    if not isinstance(data, dict):
+        raise LayoutError(f"spawn-area table {path} is not a JSON object of map -> list")
+    out: dict[str, list[SpawnArea]] = {}
+    for map_name, areas in data.items():
+        rows = []
+        for i, a in enumerate(areas if isinstance(areas, list) else []):
+            if not isinstance(a, list) or len(a) < 18:
+                continue
+            where = f"spawn-area table {path}: {map_name}[{i}]"
+            lo = _floats(a[0:3], 3, f"{where} box min")
+            w, x, y, z = _floats(a[12:16], 4, f"{where} quaternion")
+            (scale,) = _floats(a[17:18], 1, f"{where} scale")
+            if not isinstance(a[16], str):
+                raise LayoutError(f"{where}: field 16 (asset name) is not a string")
+            rows.append(SpawnArea(key=(lo[0] + 1.0, lo[1] + 1.0, lo[2] + 0.5),
+                                  position=_floats(a[9:12], 3, f"{where} object xyz"),  # type: ignore[arg-type]
+                                  orientation=(x, y, z, w), asset=a[16], scale=scale))
+        out[map_name] = rows
     return out
 
 

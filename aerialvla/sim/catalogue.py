@@ -13,6 +13,7 @@ category alone identifies the target.
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass
 from collections.abc import Callable, Sequence
 
@@ -504,6 +505,30 @@ def _place_group(world: World, fp: _Footprints, pool: Sequence[str], i: int,
                 fp.remove(obj.name)
             return None
     return target
+
+
+def asset_name(category: str, colour: str) -> str:
+    """The spawnable asset of a catalogue object: "<colour>_<category>" ("red_pickup_truck")."""
+    return f"{colour}_{category}"
+
+
+def parse_asset(asset: str) -> tuple[str, str]:
+    """Asset name -> (colour, category): "<colour>_<category>", or "<category>" (its first colour).
+    ValueError for anything else."""
+    if asset in CATALOGUE:
+        return CATALOGUE[asset].colours[0], asset
+    colour, _, category = asset.partition("_")
+    if colour in COLOURS and category in CATALOGUE:
+        return colour, category
+    raise ValueError(f"unknown asset {asset!r}: use '<colour>_<category>' or '<category>'; "
+                     f"categories {sorted(CATALOGUE)}, colours {sorted(COLOURS)}")
+
+
+def object_from_asset(name: str, asset: str, position: Sequence[float], yaw: float) -> SceneObject:
+    """The object `simSpawnObject(name, asset, pose)` puts in the embedded world (descriptions
+    seeded by the name, so the same call always builds the same object)."""
+    colour, category = parse_asset(asset)
+    return make_object(category, colour, position, yaw, name, np.random.default_rng(zlib.crc32(name.encode())))
 
 
 def distractors_of(world: World, target: SceneObject) -> list[SceneObject]:

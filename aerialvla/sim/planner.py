@@ -208,11 +208,14 @@ def plan_path(
     clearance: float,
     grid_res: float,
     column_clearance: float | None = None,
+    start_column: bool = True,
 ) -> NDArray[np.float64]:
     """Collision-free polyline (K, 3) NED: start, above start at `altitude` m, cruise corners, above goal, goal.
 
     `column_clearance` (default `clearance`) applies to the vertical climb and descent, which are
     flown slowly, so a landing spot may sit closer to the target than a cruise leg to a wall.
+    `start_column=False` re-plans from a vehicle already at cruise level: the climb column at the
+    start is not checked (it may stand above a low roof it has flown over), only its cruise cell.
     Raises NoPathError when the climb or descent column is obstructed or no cruise path exists
     inside the map. Cruise vertices after shortcutting are the only turns: the legs between them
     are straight, which the expert flies with constant yaw.
@@ -220,7 +223,7 @@ def plan_path(
     start = np.asarray(start, dtype=np.float64)
     goal = np.asarray(goal, dtype=np.float64)
     col = clearance if column_clearance is None else column_clearance
-    for name, p in (("start", start), ("goal", goal)):
+    for name, p in (("start", start), ("goal", goal)) if start_column else (("goal", goal),):
         if not column_free(world, p[:2], clearance=col, grid_res=grid_res):
             raise NoPathError(f"{name} column at {p[:2].round(1).tolist()} is obstructed")
     h = world.half_extent

@@ -2,7 +2,9 @@
 
 The expert flies first, without cameras; only a successful flight (landed, no collision, within
 `MAX_LANDING_ERROR_M` of the target) is rendered and written, so failed attempts cost no
-rendering. The write is atomic: everything goes to `<out>/.tmp-<uuid>/<map>/<uuid>/` and is
+rendering. `images=False` writes everything but the camera folders (logs, mark, scene,
+descriptions): enough for a closed-loop evaluation set, whose loop renders its own views and
+never reads the recorded ones; recordings for curation keep the images. The write is atomic: everything goes to `<out>/.tmp-<uuid>/<map>/<uuid>/` and is
 renamed to `<out>/<map>/<uuid>/` at the end, so a folder under `<map>/` is always complete.
 """
 
@@ -15,7 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from aerialvla.geometry import quat_from_euler
+from aerialvla.policy import SceneObjectSpec
 from aerialvla.sim.cameras import CAMERA_FOLDERS, load_camera_table
+from aerialvla.sim.catalogue import asset_name, distractors_of
 from aerialvla.sim.expert import Expert, Flight, Pilot
 from aerialvla.sim.planner import NoPathError
 from aerialvla.sim.render import DEPTH_PERSPECTIVE, SCENE, render
@@ -92,16 +97,26 @@ def fly_episode(world: World, spec: EpisodeSpec, rng: np.random.Generator) -> tu
     return EpisodeResult(ok=True, reason=None, **measured, **base), flight
 
 
-def record_episode(world: World, spec: EpisodeSpec, out_root: Path, rng: np.random.Generator) -> EpisodeResult:
+def record_episode(world: World, spec: EpisodeSpec, out_root: Path, rng: np.random.Generator, *,
+                   images: bool = True) -> EpisodeResult:
     """Fly `spec` with the expert; write `<out_root>/<map>/<uuid>/` if the flight succeeded."""
     result, flight = fly_episode(world, spec, rng)
     if result.ok:
-        write_trajectory(world, spec, flight, Path(out_root))
+        write_trajectory(world, spec, flight, Path(out_root), images=images)
     return result
 
 
-def write_trajectory(world: World, spec: EpisodeSpec, flight: Flight, out_root: Path) -> Path:
-    """Logs for every tick, five RGB + depth views every IMAGE_EVERY ticks, mark and descriptions."""
+def scene_of(world: World, target: SceneObject) -> list[SceneObjectSpec]:
+    """The objects the episode spawned: its target, then the distractors placed for it."""
+    return [SceneObjectSpec(name=o.name, asset=asset_name(o.category, o.colour), position=o.position,
+                            orientation=tuple(quat_from_euler(0.0, 0.0, o.yaw).tolist()), scale=(1.0, 1.0, 1.0),
+                            is_target=o is target)
+            for o in [target, *distractors_of(world, target)]]
+
+
+def write_trajectory(world: World, spec: EpisodeSpec, flight: Flight, out_root: Path, *, images: bool = True) -> Path:
+    """Logs for every tick, five RGB + depth views every IMAGE_EVERY ticks (with `images`), mark,
+    scene and descriptions."""
     final = out_root / spec.map_name / spec.uuid
     tmp_root = out_root / f".tmp-{spec.uuid}"
     if tmp_root.exists():
@@ -118,7 +133,7 @@ def write_trajectory(world: World, spec: EpisodeSpec, flight: Flight, out_root: 
             timestamp_ns=s.time_ns,
             imu_angular_velocity=imu["angular_velocity"], imu_linear_acceleration=imu["linear_acceleration"],
         ))
-        if sample.tick % IMAGE_EVERY:
+        if not images or sample.tick % IMAGE_EVERY:
             continue
         for name, folder in CAMERA_FOLDERS.items():
             images = render(world, s.position, s.orientation, cameras[name], (SCENE, DEPTH_PERSPECTIVE))
@@ -133,6 +148,7 @@ def write_trajectory(world: World, spec: EpisodeSpec, flight: Flight, out_root: 
         end={"position": last.position.tolist(), "orientation": last.orientation.tolist()},
     )
     writer.write_descriptions(list(target.descriptions))
+    writer.write_scene(scene_of(world, target))
     final.parent.mkdir(parents=True, exist_ok=True)
     os.replace(writer.dir, final)
     shutil.rmtree(tmp_root)

@@ -27,8 +27,8 @@ import argparse
 import json
 import math
 import re
+import sys
 import threading
-import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -38,7 +38,7 @@ import numpy as np
 
 from aerialvla.geometry import quat_from_euler, quat_normalize, yaw_of
 from aerialvla.sim.cameras import CameraSpec, camera_table_from_settings, default_settings_json
-from aerialvla.sim.catalogue import CATALOGUE, COLOURS, make_object
+from aerialvla.sim.catalogue import object_from_asset
 from aerialvla.sim.render import DEPTH_PERSPECTIVE, DEPTH_PLANAR, SUPPORTED_IMAGE_TYPES, camera_pose, render
 from aerialvla.sim.rpc import RpcError, RpcServer
 from aerialvla.sim.vehicle import CollisionInfo, Multirotor
@@ -423,11 +423,8 @@ class AirSimApi:
         if _bool(physics_enabled, "physics_enabled"):
             raise RpcError("physics_enabled=True is not served (objects are static)")
         _bool(is_blueprint, "is_blueprint")
-        colour, category = _asset(asset)
-        rng = np.random.default_rng(zlib.crc32(name.encode()))  # descriptions: stable per name
         try:
-            obj = make_object(category, colour, position, yaw_of(orientation), name, rng)
-            self.world.spawn_object(obj)
+            self.world.spawn_object(object_from_asset(name, asset, position, yaw_of(orientation)))
         except ValueError as e:
             raise RpcError(str(e)) from None
         return name
@@ -579,17 +576,6 @@ def _image_request(x: Any, i: int) -> dict:
     return req
 
 
-def _asset(asset: str) -> tuple[str, str]:
-    """asset name -> (colour, category)."""
-    if asset in CATALOGUE:
-        return CATALOGUE[asset].colours[0], asset
-    colour, _, category = asset.partition("_")
-    if colour in COLOURS and category in CATALOGUE:
-        return colour, category
-    raise RpcError(f"unknown asset {asset!r}: use '<colour>_<category>' or '<category>'; "
-                   f"categories {sorted(CATALOGUE)}, colours {sorted(COLOURS)}")
-
-
 def _default_yaw(yaw_mode: Any) -> Any:
     return {"is_rate": True, "yaw_or_rate": 0.0} if yaw_mode is None else yaw_mode
 
@@ -646,12 +632,21 @@ class SimServer:
 
 
 def serve(map_name: str, *, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
-          settings_path: Path | None = None) -> None:
-    """Build `map_name` and serve it until interrupted; prints "serving <map> on host:port" once listening."""
+          settings_path: Path | None = None, exit_with_stdin: bool = False) -> None:
+    """Build `map_name` and serve it until interrupted; prints "serving <map> on host:port" once
+    listening. `exit_with_stdin`: also stop when stdin reaches its end (the parent process that
+    started this server died or closed the pipe), so no server outlives its evaluation worker."""
     from aerialvla.sim.maps import build_world
 
     server = SimServer(build_world(map_name), port=port, host=host, settings_path=settings_path)
     bound_host, bound_port = server.address
+    if exit_with_stdin:
+        def watch() -> None:
+            while sys.stdin.buffer.read(65536):
+                pass
+            server.close()
+
+        threading.Thread(target=watch, name="stdin-watch", daemon=True).start()
     print(f"serving {map_name} on {bound_host}:{bound_port}", flush=True)
     try:
         server.serve_forever()
@@ -671,8 +666,9 @@ def _main(argv: list[str] | None = None) -> None:
     ap.add_argument("--port", type=int, default=DEFAULT_PORT)
     ap.add_argument("--host", default="127.0.0.1", help="bind address (loopback unless given)")
     ap.add_argument("--settings", type=Path, default=None, help="AirSim settings.json for the camera table")
+    ap.add_argument("--exit-with-stdin", action="store_true", help="stop when stdin closes (a parent's pipe)")
     args = ap.parse_args(argv)
-    main_serve(args.map, args.port, args.host, args.settings)
+    serve(args.map, port=args.port, host=args.host, settings_path=args.settings, exit_with_stdin=args.exit_with_stdin)
 
 
 if __name__ == "__main__":

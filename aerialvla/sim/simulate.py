@@ -50,7 +50,7 @@ from aerialvla.sim.maps import DEFAULT_MAPS, build_world, style_of
 from aerialvla.sim.planner import endpoint_free
 from aerialvla.sim.recorder import EpisodeResult, EpisodeSpec, record_episode
 from aerialvla.sim.world import World
-from aerialvla.traveluav import CAMERAS, list_ticks, write_split_files
+from aerialvla.traveluav import CAMERAS, IMAGE_EVERY, LOG_DIR, list_ticks, write_split_files
 
 MAX_ATTEMPTS = 8
 UNSEEN_MAP_STYLE = "park"
@@ -182,8 +182,8 @@ def setup_failure(map_name: str, seed: int, index: int, attempt: int, reason: st
                          landing_error_m=None, path_length_m=None, n_ticks=0, n_image_frames=0)
 
 
-def run_episode(out_dir: Path, map_name: str, seed: int, index: int,
-                profile: EpisodeProfile) -> tuple[EpisodeResult | None, list[EpisodeResult]]:
+def run_episode(out_dir: Path, map_name: str, seed: int, index: int, profile: EpisodeProfile,
+                images: bool = True) -> tuple[EpisodeResult | None, list[EpisodeResult]]:
     """Attempts 0, 1, ... of one episode until one is written: (that result or None, the failures)."""
     failures = []
     for attempt in range(MAX_ATTEMPTS):
@@ -192,7 +192,7 @@ def run_episode(out_dir: Path, map_name: str, seed: int, index: int,
         except EpisodeSetupError as e:
             failures.append(setup_failure(map_name, seed, index, attempt, str(e)))
             continue
-        result = record_episode(world, spec, out_dir, rng)
+        result = record_episode(world, spec, out_dir, rng, images=images)
         if result.ok:
             return result, failures
         failures.append(result)
@@ -227,7 +227,11 @@ class SimulationReport:
 
 
 def _image_frames(traj_dir: Path) -> int:
-    return len(list_ticks(traj_dir / CAMERAS[0], ".png"))
+    """Image frames of a trajectory: its front PNGs, or for a recording without images (an
+    evaluation set) the image ticks of its log (the same count a recording with images has)."""
+    if (traj_dir / CAMERAS[0]).is_dir():
+        return len(list_ticks(traj_dir / CAMERAS[0], ".png"))
+    return sum(1 for tick in list_ticks(traj_dir / LOG_DIR, ".json") if tick % IMAGE_EVERY == 0)
 
 
 def simulate(
@@ -240,11 +244,14 @@ def simulate(
     *,
     profile: EpisodeProfile = EpisodeProfile(),
     splits: Collection[str] | None = None,
+    images: bool = True,
 ) -> SimulationReport:
     """Record episode indices 0 .. episodes-1 of each map into `out_dir` (resuming), then write the
     split files. `episodes` is one count for every map or a count per map; with `splits`, only the
     indices whose split (`split_of`) is listed are recorded, the others are not even drawn, so a
-    test set costs no training episodes and keeps the indices (and seeds) an unfiltered run has."""
+    test set costs no training episodes and keeps the indices (and seeds) an unfiltered run has.
+    `images=False` records no camera folders (see `recorder`): for evaluation sets only. Resuming
+    checks only that an episode's folder exists, so do not mix the two modes in one folder."""
     t0 = time.monotonic()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -264,12 +271,12 @@ def simulate(
     bar = tqdm(total=len(todo), desc="simulate", unit="episode", disable=not progress, file=sys.stderr)
     if workers <= 1:
         for m, i, _ in todo:
-            result, failed = run_episode(out_dir, m, seed, i, profile)
+            result, failed = run_episode(out_dir, m, seed, i, profile, images)
             _collect(results, failures, (m, i), result, failed, bar)
     else:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = {pool.submit(run_episode, out_dir, m, seed, i, profile): (m, i) for m, i, _ in todo}
+            futures = {pool.submit(run_episode, out_dir, m, seed, i, profile, images): (m, i) for m, i, _ in todo}
             for fut in as_completed(futures):
                 _collect(results, failures, futures[fut], *fut.result(), bar)
     bar.close()
@@ -301,6 +308,18 @@ def _collect(results: dict[tuple[str, int], EpisodeResult], failures: list[Episo
     if result is not None:
         results[key] = result
     bar.update(1)
+
+
+# `make eval`'s set: indices 0..79 of the city and the town give 10 test_seen and 10
+# test_unseen_object episodes each (i % 8 == 2, 5), the park's 0..19 are all test_unseen_map: 20 per
+# test split, drawn from BENCHMARK_PROFILE (easy and hard) with EVAL_SEED, recorded without images.
+EVAL_EPISODES = {"CityBlocks": 80, "LowTown": 80, "ForestPark": 20}
+
+
+def evaluation_recording(out_dir: Path, *, progress: bool = True, workers: int = 2) -> SimulationReport:
+    """The seeded evaluation set `make eval` flies (simulated on first use, reused after)."""
+    return simulate(out_dir, tuple(EVAL_EPISODES), EVAL_EPISODES, EVAL_SEED, workers, progress,
+                    profile=BENCHMARK_PROFILE, splits=TEST_SPLITS, images=False)
 
 
 def default_recording(out_dir: Path, *, progress: bool = True, workers: int = 2) -> Path:

@@ -90,11 +90,11 @@ def test_same_seed_same_episode_and_flight():
 def test_a_failed_attempt_is_reported_not_written_and_replaced(tmp_path, monkeypatch):
     real = sim.record_episode
 
-    def fail_first(world, spec, out_root, rng):
+    def fail_first(world, spec, out_root, rng, **options):
         if spec.attempt == 0:
             return EpisodeResult(spec.map_name, spec.index, 0, spec.uuid, spec.split, False, "collision with wall",
                                  spec.target.name, spec.target.category, None, None, 0, 0)
-        return real(world, spec, out_root, rng)
+        return real(world, spec, out_root, rng, **options)
 
     monkeypatch.setattr(sim, "record_episode", fail_first)
     report = sim.simulate(tmp_path, ["ForestPark"], 1, 3, 1, progress=False, profile=TINY)
