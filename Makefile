@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 
-.PHONY: setup curate test test-all bench clean
+.PHONY: setup curate eval test test-all bench clean
 
 setup: $(STAMP)
 
@@ -21,6 +21,12 @@ $(STAMP): pyproject.toml
 curate: $(STAMP)
 	$(BIN)/aerialvla-data curate
 
+# Records the embedded evaluation set once (data/benchmark/eval/), flies every baseline and, when
+# `make train` wrote runs/train/checkpoint/, that checkpoint; writes runs/eval/report.md. Unchanged
+# episodes are reused; a policy whose configuration changed (a new checkpoint) is flown again.
+eval: $(STAMP)
+	$(BIN)/aerialvla-data eval --out runs/eval --force
+
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
@@ -31,6 +37,7 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench.py
 	$(BIN)/python scripts/bench_sim_render.py
 	$(BIN)/python scripts/bench_sim_rpc.py
+	$(BIN)/python scripts/bench_eval_step.py
 
 clean:
-	rm -rf runs/ data/embedded/
+	rm -rf runs/ data/embedded/ data/benchmark/eval/

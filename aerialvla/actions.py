@@ -87,6 +87,13 @@ def zero_bins(space: ActionSpace) -> tuple[int, int, int]:
     return tuple(int(x) for x in bins)  # type: ignore[return-value]
 
 
+def is_near_zero(bins: tuple[int, int, int], space: ActionSpace) -> bool:
+    """The closed loop's "(near) zero" landing rule: every axis within one bin of the zero action
+    ("00 49 49"): dx <= 0.051 m, |dz| <= 0.102 m, |dpsi| <= 0.064 rad for the paper preset.
+    "02 49 49" (0.102 m forward) is a move."""
+    return all(abs(int(b) - z) <= 1 for b, z in zip(bins, zero_bins(space)))
+
+
 def action_text(bins: ArrayLike, land: bool) -> str:
     """'76 58 54', or '00 49 49 LAND' for a terminal frame."""
     text = " ".join(f"{int(b):02d}" for b in np.asarray(bins).reshape(3))

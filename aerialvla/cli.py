@@ -1,4 +1,5 @@
-"""`aerialvla-data`: curate, inspect, validate, visualise; simulate and serve the embedded world.
+"""`aerialvla-data`: curate, inspect, validate, visualise; simulate and serve the embedded world;
+evaluate policies in closed loop.
 
 Expected failures (bad input, bad config, an incomplete run) print one line and exit 2; they
 never show a traceback.
@@ -244,6 +245,8 @@ def simulate(
                                          "`make train` / `make eval` sets).")] = "default",
     split: Annotated[Optional[list[str]], typer.Option("--split", help="Record only the episodes of this split (repeat "
                                                        "the option): train, test_seen, test_unseen_object, test_unseen_map.")] = None,
+    images: Annotated[bool, typer.Option("--images/--no-images", help="Write the camera images (curation needs them; "
+                                         "a closed-loop evaluation set does not).")] = True,
     workers: WorkersOpt = _default_workers(),
     quiet: QuietOpt = False,
 ) -> None:
@@ -258,10 +261,85 @@ def simulate(
         fail(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
     try:
         report = run_simulation(out, maps or list(DEFAULT_MAPS), episodes, seed, workers, not quiet,
-                                profile=PROFILES[profile], splits=split)
+                                profile=PROFILES[profile], splits=split, images=images)
     except (AerialVLAError, KeyError, ValueError) as e:
         fail(str(e))
     typer.echo(report.summary())
+
+
+DEFAULT_EVAL_SOURCE = Path("data/benchmark/eval")
+DEFAULT_EVAL_OUT = Path("runs/eval")
+DEFAULT_CHECKPOINT = Path("runs/train/checkpoint")
+
+
+@app.command("eval")
+def eval_command(
+    policy: Annotated[Optional[list[str]], typer.Option("--policy", help="random[:SEED], fixed, hint, expert, or a "
+                                                        "checkpoint folder (repeat the option). Default: the four "
+                                                        f"baselines, plus {DEFAULT_CHECKPOINT}/ when `make train` wrote it.")] = None,
+    source: Annotated[Optional[Path], typer.Option("--source", help="Episodes to fly: MAP/UUID/ trajectory folders "
+                                                   "with their split files. Default: the embedded evaluation set "
+                                                   f"{DEFAULT_EVAL_SOURCE}/ (recorded on first use).")] = None,
+    splits: Annotated[Optional[list[str]], typer.Option("--splits", help="Splits to fly (repeat the option): test_seen, "
+                                                        "test_unseen_object, test_unseen_map, train, unassigned, all. "
+                                                        "Default: the three test splits (every trajectory when the "
+                                                        "source has no split files).")] = None,
+    episodes: Annotated[Optional[int], typer.Option("--episodes", min=1, help="At most N episodes per split "
+                                                    "(in MAP/UUID order). Default: all.")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Evaluation folder: OUT/POLICY/results in the benchmark's "
+                                      "layout, episodes.parquet, metrics.json; OUT/report.md.")] = DEFAULT_EVAL_OUT,
+    control: Annotated[str, typer.Option("--control", help="paper (velocity along the offset at 1 m/s, free yaw) "
+                                         "or release (turn first, then move or climb, brake 0.5 s).")] = "paper",
+    preset: Annotated[str, typer.Option("--preset", help="Action space the policies' text is decoded with: paper or aerovla.")] = "paper",
+    workers: WorkersOpt = min(2, _default_workers()),
+    seed: Annotated[int, typer.Option("--seed", help="Seeds the baselines (per episode); the same seed gives the same files.")] = 0,
+    airsim: Annotated[Optional[str], typer.Option("--airsim", help="HOST:PORT of a running AirSim (real or `sim serve`) "
+                                                  "instead of the embedded servers started per worker.")] = None,
+    client: Annotated[str, typer.Option("--client", help="AirSim client package: cosysairsim (installed) or airsim "
+                                        "(1.8.1, installed by hand, see the README).")] = "cosysairsim",
+    spawn_areas: SpawnOpt = None,
+    rrd: Annotated[bool, typer.Option("--rrd", help="Also write a Rerun recording per episode (OUT/POLICY/rrd/).")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Replace a policy folder holding results of another configuration.")] = False,
+    max_steps: Annotated[int, typer.Option("--max-steps", min=1, help="Policy steps before an episode ends (the benchmark's 200).")] = 200,
+    connect_timeout: Annotated[float, typer.Option("--connect-timeout", min=0.0, help="Seconds to wait for --airsim to answer.")] = 20.0,
+    quiet: QuietOpt = False,
+) -> None:
+    """Fly policies in closed loop through the AirSim client and score them as the TravelUAV benchmark does.
+
+    Each step the policy sees the curation's mosaic and prompt and answers with action text; NE, SR,
+    OSR and SPL are computed as the benchmark's metric script does, which prints the same numbers on
+    OUT/POLICY/results. Finished episodes are reused when nothing changed; an interrupted
+    evaluation resumes. Exit 1 when an episode ended in error (simulator lost twice, policy raised)."""
+    from aerialvla.eval.client import parse_address
+    from aerialvla.eval.runner import evaluate
+
+    specs = list(policy) if policy else ["random", "fixed", "hint", "expert"] + (
+        [str(DEFAULT_CHECKPOINT)] if DEFAULT_CHECKPOINT.is_dir() else [])
+    try:
+        address = parse_address(airsim) if airsim else None
+        if source is None:
+            from aerialvla.sim.simulate import evaluation_recording
+
+            evaluation_recording(DEFAULT_EVAL_SOURCE, progress=not quiet, workers=workers)
+            source = DEFAULT_EVAL_SOURCE
+        results = evaluate(specs, source=source, out=out, splits=splits, per_split=episodes, control=control,
+                           preset=preset, workers=workers, seed=seed, airsim=address, client=client, rrd=rrd,
+                           force=force, spawn_areas=spawn_areas, progress=not quiet, max_steps=max_steps,
+                           connect_wait_s=connect_timeout)
+    except (AerialVLAError, ValueError) as e:
+        fail(str(e))
+    errors = 0
+    for r in results:
+        m = r.metrics["overall"]["full"]
+        errors += r.metrics["errors"]
+        ne = "-" if m["ne"] is None else f"{m['ne']:.2f}"
+        spl = "-" if m["spl"] is None else f"{m['spl']:.2f}"
+        typer.echo(f"{r.name:>12}: SR {m['sr']:6.2f}  OSR {m['osr']:6.2f}  SPL {spl:>6}  NE {ne:>7} m  "
+                   f"({m['n']} scored, {r.flown} flown, {r.reused} reused, {r.metrics['errors']} error)")
+    typer.echo(f"report: {out / 'report.md'}")
+    if errors:
+        typer.echo(f"error: {errors} episode(s) ended in error (see {out / 'report.md'}); rerun to fly them again", err=True)
+        raise typer.Exit(1)
 
 
 @sim_app.command("serve")

@@ -20,3 +20,23 @@ class ShardFormatError(AerialVLAError, ValueError):
 
 class FrameIndexError(AerialVLAError, IndexError):
     """A frame index outside the rows a shard holds."""
+
+
+class SimulatorError(AerialVLAError, RuntimeError):
+    """The simulator refused a request the closed loop needs (an unknown asset, a bad camera)."""
+
+
+class SimulatorUnreachable(SimulatorError):
+    """No AirSim server answered at the address within the bounded wait."""
+
+
+class SimulatorLost(SimulatorError):
+    """The AirSim server stopped answering in the middle of an episode (it died or hung)."""
+
+
+class EvalOutputError(AerialVLAError, ValueError):
+    """An evaluation folder holds results of another configuration (replace them with --force)."""
+
+
+class PolicyFailure(AerialVLAError, RuntimeError):
+    """A policy raised while acting; the episode is marked `error` (not retried)."""

@@ -60,6 +60,7 @@ class Episode:
     # Privileged: filled only for policies with `privileged = True`.
     target: tuple[float, float, float] | None = None
     scene: tuple[SceneObjectSpec, ...] | None = None
+    reference_path: tuple[tuple[float, float, float], ...] | None = None  # the demonstration's every log position
 
 
 @dataclass(frozen=True)
@@ -115,10 +116,17 @@ def load_policy(spec: str, *, preset: str = "paper", **options: Any) -> Policy:
         return make_baseline(name, arg or None, preset=preset, **options)
     path = Path(spec)
     if path.is_dir():
-        from aerialvla.vla.checkpoint import load_checkpoint_policy
-
+        try:
+            from aerialvla.vla.checkpoint import load_checkpoint_policy
+        except ModuleNotFoundError as e:
+            if e.name not in ("aerialvla.vla", "aerialvla.vla.checkpoint"):
+                raise
+            raise CheckpointError(f"{spec}: this installation has no checkpoint loader (aerialvla.vla.checkpoint, "
+                                  "written with training); evaluate a baseline instead") from None
         return load_checkpoint_policy(path, preset=preset)
     if path.exists():
         raise CheckpointError(f"{spec} is a file, not a checkpoint folder")
+    if "/" in spec or spec.startswith("."):
+        raise CheckpointError(f"checkpoint folder {spec} does not exist")
     raise PolicySpecError(f"unknown policy {spec!r}: give one of {', '.join(BASELINES)} (random:SEED for a seed) "
                           "or a checkpoint folder written by `aerialvla-data train`")

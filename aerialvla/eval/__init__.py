@@ -1,0 +1,7 @@
+"""Closed-loop evaluation: fly policies through the AirSim client and score them as the TravelUAV
+benchmark does (NE, SR, OSR, SPL), writing results in the benchmark's own layout.
+
+episodes (what is flown) -> client (public AirSim RPC) -> control (the two control modes) ->
+loop (one episode) -> runner (workers, resume, faults) -> results / metrics / report / rrd;
+baselines and expert are the policies `aerialvla.policy.load_policy` builds by name.
+"""

@@ -1,0 +1,157 @@
+"""The privileged expert baseline: the embedded world's planner, flown through the action codec.
+
+It proves that the action space, the codec and the control loop can succeed: it sees what no
+learned policy may (the pose, the target, the episode's scene, the demonstration's path) and
+answers with the same action text a trained policy would.
+
+At the first step it plans with `sim.planner.plan_path` (the recorder's planner) from the start
+pose to the demonstration's landing point, at the demonstration's cruise altitude (higher in
+CLIMB_STEP_M steps where that altitude has no path), on its own copy of the map with the
+episode's objects spawned as the server spawns them (`catalogue.object_from_asset`). Every step
+it measures the current pose against the plan: it aims at a point STEP_M ahead on the current leg
+(never cutting a corner: the leg ends at its corner), turns in place first when that point is more
+than ALIGN_RAD off its nose, and quantizes the resulting (dx, dz, dpsi) with the labels' codec.
+When the pose has drifted more than OFF_PLAN_M from the plan it re-plans from the current pose
+(at cruise level: `plan_path(..., start_column=False)`). The plan ends LAND_HOVER_M above the
+landing point, where it answers LAND. It flies the embedded world only (it needs the map's
+geometry), so it cannot be evaluated against a real AirSim.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from aerialvla.actions import action_text, preset as action_space, quantize
+from aerialvla.geometry import heading_to_body, wrap_angle, yaw_of
+from aerialvla.policy import Episode, Observation, Policy, PolicySpecError
+from aerialvla.sim.catalogue import object_from_asset
+from aerialvla.sim.expert import CLEARANCE_M, CLIMB_STEP_M, COLUMN_CLEARANCE_M, GRID_RES_M
+from aerialvla.sim.maps import build_world
+from aerialvla.sim.planner import NoPathError, plan_path
+from aerialvla.sim.world import World
+
+STEP_M = 4.0  # how far ahead on the leg each step aims (the demonstrations fly 2.5-4 m per image step)
+ALIGN_RAD = math.radians(8.0)  # beyond this heading error the expert turns in place before moving
+VERTICAL_M = 0.3  # a target point closer than this horizontally is a vertical move
+REACH_M = 0.6  # a corner this close counts as reached
+PASSED_M = 1.5  # a corner passed (beyond its perpendicular) this close counts as reached
+OFF_PLAN_M = 3.0
+LAND_HOVER_M = 1.0  # the plan ends this far above the landing point (the recorder hands over to land() at 1 m)
+EXTRA_CLIMBS = 3  # altitudes tried above the demonstration's before giving up
+FACE_M = 0.5
+
+
+@lru_cache(maxsize=4)
+def _map(map_name: str) -> World:
+    return build_world(map_name)
+
+
+class ExpertPolicy(Policy):
+    name, privileged = "expert", True
+
+    def __init__(self, *, preset: str) -> None:
+        self.preset = preset
+        self.space = action_space(preset)
+        self.replans = 0
+        self.world: World | None = None
+        self.plan: NDArray[np.float64] | None = None
+
+    def describe(self) -> dict[str, Any]:
+        return {**super().describe(), "step_m": STEP_M, "align_deg": math.degrees(ALIGN_RAD),
+                "off_plan_m": OFF_PLAN_M, "land_hover_m": LAND_HOVER_M,
+                "rule": "A* plan at the demonstration's cruise altitude to its landing point; "
+                        "aim STEP_M ahead on the current leg; LAND at the plan's end"}
+
+    def reset(self, episode: Episode) -> None:
+        if episode.scene is None or episode.reference_path is None or episode.target is None:
+            raise PolicySpecError("the expert is privileged: it needs the episode's scene, target and path")
+        world = copy.deepcopy(_map(episode.map_name))
+        for o in episode.scene:
+            world.spawn_object(object_from_asset(o.name, o.asset, o.position, yaw_of(o.orientation)))
+        ref = np.asarray(episode.reference_path, dtype=np.float64)
+        self.world, self.target = world, np.asarray(episode.target, dtype=np.float64)
+        self.goal = ref[-1].copy()
+        self.altitude = float(max(-ref[:, 2].min(), 2.0 * LAND_HOVER_M))
+        self.plan, self.k = None, 0
+
+    # ------------------------------------------------------------------ planning
+
+    def _make_plan(self, p: NDArray, *, airborne: bool) -> NDArray | None:
+        altitude = max(self.altitude, -p[2]) if airborne else self.altitude
+        for extra in range(EXTRA_CLIMBS + 1):
+            try:
+                plan = plan_path(self.world, p, self.goal, altitude=altitude + extra * CLIMB_STEP_M,
+                                 clearance=CLEARANCE_M, grid_res=GRID_RES_M, column_clearance=COLUMN_CLEARANCE_M,
+                                 start_column=not airborne)
+            except NoPathError:
+                continue
+            plan[-1, 2] = self.goal[2] - LAND_HOVER_M
+            return plan
+        return None
+
+    def _segment(self, p: NDArray) -> tuple[NDArray, NDArray, float, float]:
+        """The current leg (a, b), the projection parameter t (unclipped) and the distance to it."""
+        a, b = self.plan[self.k], self.plan[self.k + 1]
+        ab = b - a
+        L2 = float(ab @ ab)
+        t = float((p - a) @ ab / L2) if L2 > 0 else 1.0
+        closest = a + ab * min(max(t, 0.0), 1.0)
+        return a, b, t, float(np.linalg.norm(p - closest))
+
+    def _advance(self, p: NDArray) -> None:
+        while self.k < len(self.plan) - 1:
+            _, b, t, _ = self._segment(p)
+            d = float(np.linalg.norm(p - b))
+            if d < REACH_M or (t >= 1.0 and d < PASSED_M):
+                self.k += 1
+            else:
+                return
+
+    # ------------------------------------------------------------------ acting
+
+    def act(self, observation: Observation) -> str:
+        if self.world is None or observation.position is None or observation.orientation is None:
+            raise PolicySpecError("the expert is privileged: it needs the pose at every step")
+        p = np.asarray(observation.position, dtype=np.float64)
+        yaw = yaw_of(observation.orientation)
+        if self.plan is None:
+            self.plan = self._make_plan(p, airborne=False)
+            if self.plan is None:
+                raise NoPathError(f"no path from the start to the landing point at {self.altitude:.1f} m and above")
+        self._advance(p)
+        if self.k < len(self.plan) - 1 and self._segment(p)[3] > OFF_PLAN_M and abs(p[2] + self.altitude) < 2.0:
+            plan = self._make_plan(p, airborne=True)
+            if plan is not None:
+                self.plan, self.k = plan, 0
+                self.replans += 1
+                self._advance(p)
+        if self.k >= len(self.plan) - 1:
+            return "00 49 49 LAND"
+        a, b, t, _ = self._segment(p)
+        length = float(np.linalg.norm(b - a))
+        carrot = a + (b - a) * min(1.0, max(t, 0.0) + STEP_M / length)
+        fx, fy, fz = heading_to_body(yaw, carrot - p)
+        dz = float(np.clip(fz, -5.0, 5.0))
+        h = math.hypot(fx, fy)
+        if h < VERTICAL_M:
+            dx, dpsi = 0.0, self._facing(p, yaw)
+        else:
+            err = math.atan2(fy, fx)
+            dx, dpsi = (0.0, err) if abs(err) > ALIGN_RAD else (min(h, 5.0), err)
+        bins, _, _ = quantize([dx, dz, dpsi], self.space)
+        return action_text(bins, False)
+
+    def _facing(self, p: NDArray, yaw: float) -> float:
+        """On a vertical leg, turn towards the next horizontal leg (or, on the last, the target)."""
+        for i in range(self.k + 1, len(self.plan) - 1):
+            d = self.plan[i + 1, :2] - self.plan[i, :2]
+            if float(np.hypot(*d)) > FACE_M:
+                return float(wrap_angle(math.atan2(d[1], d[0]) - yaw))
+        d = self.target[:2] - p[:2]
+        return float(wrap_angle(math.atan2(d[1], d[0]) - yaw)) if float(np.hypot(*d)) > FACE_M else 0.0

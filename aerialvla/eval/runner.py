@@ -1,0 +1,359 @@
+"""`evaluate`: fly every policy on every selected episode, resumably, in parallel, and score it.
+
+Workers are processes (`--workers`), each with its own embedded server per map (`servers.py`), or
+one connection each to `--airsim HOST:PORT`; with one worker everything runs in this process.
+An episode's files depend only on its source, the policy, the configuration and its seed
+(`episode_seed`), never on which worker flew it or what that worker's server did before, so any
+worker count writes the same bytes.
+
+Faults: a server that dies or stops answering mid-episode (SimulatorLost), or refuses a request,
+marks the attempt `error` with the reason; the episode is flown once more on a fresh server (a
+new embedded process; a new connection to --airsim) and, if that fails too, recorded as an
+`error` episode (no results folder, not scored, flown again by the next run). A policy that
+raises is an `error` episode at once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import polars as pl
+from tqdm import tqdm
+
+from aerialvla.actions import preset as action_space
+from aerialvla.config import resolve
+from aerialvla.errors import ConfigError, PolicyFailure, SimulatorError
+from aerialvla.eval import client as sim_client
+from aerialvla.eval.episodes import SPLIT_LABELS, EpisodeSource, land_rate, select_episodes
+from aerialvla.eval.loop import Flight, LoopSettings, fly
+from aerialvla.eval.metrics import navigation_error, policy_metrics, spl_score
+from aerialvla.eval.results import PolicyOutput, folder_name
+from aerialvla.eval.servers import EmbeddedServer
+from aerialvla.policy import Policy, PolicySpecError, load_policy
+from aerialvla.trajectory import path_length
+from pipeline.atomic import write_bytes_atomic, write_json_atomic
+from pipeline.hashing import stable_hash
+
+ATTEMPTS = 2
+_CODE_DIRS = ("eval", "sim")
+
+
+@dataclass(frozen=True)
+class EvalSettings:
+    loop: LoopSettings
+    seed: int = 0
+    airsim: tuple[str, int] | None = None  # None: embedded servers
+    client: str = "cosysairsim"
+    rrd: bool = False
+    connect_wait_s: float = 20.0
+
+
+@dataclass(frozen=True)
+class Task:
+    spec: str  # as given to load_policy (workers load their own copy)
+    options: tuple[tuple[str, Any], ...]
+    eval_dir: Path
+    policy_name: str
+    episode: EpisodeSource
+    settings: EvalSettings
+    fingerprint: str
+    seed: int
+
+
+@dataclass
+class PolicyResult:
+    name: str
+    describe: dict[str, Any]
+    rows: list[dict[str, Any]]
+    metrics: dict[str, Any]
+    output: PolicyOutput
+    reused: int = 0
+    flown: int = 0
+
+
+def eval_code_version() -> str:
+    """sha256 over the code an episode's flight depends on: aerialvla's shared modules, the loop
+    and the embedded world (not the curation's stages)."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for path in [*sorted(root.glob("*.py")), *(p for d in _CODE_DIRS for p in sorted((root / d).rglob("*.py")))]:
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def episode_seed(seed: int, episode_id: str) -> int:
+    return int.from_bytes(hashlib.sha256(f"aerialvla-eval/{seed}/{episode_id}".encode()).digest()[:8], "big")
+
+
+# ---------------------------------------------------------------------- worker side
+
+@dataclass
+class _WorkerState:
+    policies: dict[tuple, Policy] = field(default_factory=dict)
+    links: dict[str, tuple[EmbeddedServer | None, sim_client.AirSimLink]] = field(default_factory=dict)
+
+
+_WORKER = _WorkerState()
+
+
+def _policy(task: Task) -> Policy:
+    key = (task.spec, task.settings.loop.preset, task.options)
+    if key not in _WORKER.policies:
+        _WORKER.policies[key] = load_policy(task.spec, preset=task.settings.loop.preset, **dict(task.options))
+    return _WORKER.policies[key]
+
+
+def _link(task: Task, *, fresh: bool) -> sim_client.AirSimLink:
+    s = task.settings
+    key = "airsim" if s.airsim else task.episode.map_name
+    if fresh or (key in _WORKER.links and _WORKER.links[key][0] is not None and not _WORKER.links[key][0].alive):
+        _drop_link(key)
+    if key not in _WORKER.links:
+        server = None
+        if s.airsim:
+            host, port = s.airsim
+        else:
+            server = EmbeddedServer.start(task.episode.map_name)
+            host, port = server.host, server.port
+        try:
+            link = sim_client.connect(host, port, client=s.client, wait_s=s.connect_wait_s)
+        except SimulatorError:
+            if server is not None:
+                server.stop()
+            raise
+        _WORKER.links[key] = (server, link)
+    return _WORKER.links[key][1]
+
+
+def _drop_link(key: str) -> None:
+    server, link = _WORKER.links.pop(key, (None, None))
+    if link is not None:
+        link.close()
+    if server is not None:
+        server.stop()
+
+
+def shutdown_worker() -> None:
+    """Close every connection and stop every server this process started."""
+    for key in list(_WORKER.links):
+        _drop_link(key)
+    _WORKER.policies.clear()
+
+
+def run_task(task: Task, policy: Policy | None = None) -> dict[str, Any]:
+    """Fly one episode (retrying once on a fresh server), write its folder and record; its row."""
+    policy = policy or _policy(task)
+    out = PolicyOutput(task.eval_dir, task.policy_name)
+    errors: list[str] = []
+    t0 = time.perf_counter()
+    for attempt in range(1, ATTEMPTS + 1):
+        try:
+            link = _link(task, fresh=attempt > 1)
+            flight = fly(link, policy, task.episode, task.settings.loop, task.seed, keep_mosaics=task.settings.rrd)
+        except PolicyFailure as e:
+            errors.append(str(e))
+            break
+        except SimulatorError as e:
+            errors.append(f"attempt {attempt}: {e}")
+            _drop_link("airsim" if task.settings.airsim else task.episode.map_name)
+            continue
+        row = flight_row(task.episode, flight, wall_s=time.perf_counter() - t0, attempts=attempt, errors=errors)
+        writer = out.episode_writer(task.episode)
+        write_flight(writer, flight, out.source_dir(task.episode), task.episode)
+        out.commit(task.episode, writer, row, task.fingerprint)
+        if task.settings.rrd:
+            from aerialvla.eval.rrd import write_episode_rrd
+
+            write_episode_rrd(out.rrd / task.episode.map_name / f"{task.episode.uuid}.rrd", task.episode, flight,
+                              policy.name)
+        return row
+    row = error_row(task.episode, wall_s=time.perf_counter() - t0, attempts=min(attempt, ATTEMPTS), errors=errors)
+    out.commit(task.episode, None, row, task.fingerprint)
+    return row
+
+
+def write_flight(writer: Any, flight: Flight, source_dir: Path, episode: EpisodeSource) -> None:
+    t0 = flight.samples[0].time_ns
+    for i, s in enumerate(flight.samples):
+        writer.write_log(i, s.record(i, t0))
+    for i, (front, down) in sorted(flight.images.items()):
+        writer.write_png(sim_client.CAMERA_FOLDERS[sim_client.FRONT_CAMERA], i, front)
+        writer.write_png(sim_client.CAMERA_FOLDERS[sim_client.DOWN_CAMERA], i, down)
+    writer.write_ori_info(source_dir)
+    writer.write_descriptions(episode.descriptions)
+
+
+def _base_row(e: EpisodeSource) -> dict[str, Any]:
+    return {"episode_id": e.episode_id, "map": e.map_name, "uuid": e.uuid, "split": e.split,
+            "difficulty": e.difficulty, "gt_path_length_m": e.gt_path_length, "description": e.description,
+            "scene_origin": e.scene_origin}
+
+
+def flight_row(e: EpisodeSource, f: Flight, *, wall_s: float, attempts: int, errors: list[str]) -> dict[str, Any]:
+    flown = [s.position for s in f.samples]
+    d = f.distances()
+    return {
+        **_base_row(e), "folder": folder_name(e.uuid, f.success, f.oracle), "success": f.success, "oracle": f.oracle,
+        "ne_m": navigation_error(flown[-1], e.gt_positions), "spl": spl_score(f.success, e.gt_positions, flown),
+        "path_length_m": path_length(flown), "steps": len(f.steps), "landing": f.landed, "termination": f.termination,
+        "detail": f.detail, "unparsable": f.unparsable, "final_distance_m": float(d[-1]), "min_distance_m": float(d.min()),
+        "log_samples": len(f.samples), "wall_s": wall_s, "attempts": attempts, "errors": "; ".join(errors),
+    }
+
+
+def error_row(e: EpisodeSource, *, wall_s: float, attempts: int, errors: list[str]) -> dict[str, Any]:
+    return {
+        **_base_row(e), "folder": None, "success": False, "oracle": False, "ne_m": None, "spl": None,
+        "path_length_m": None, "steps": 0, "landing": False, "termination": "error", "detail": errors[-1] if errors else "",
+        "unparsable": 0, "final_distance_m": None, "min_distance_m": None, "log_samples": 0, "wall_s": wall_s,
+        "attempts": attempts, "errors": "; ".join(errors),
+    }
+
+
+# ---------------------------------------------------------------------- main side
+
+ROW_SCHEMA = {
+    "episode_id": pl.String, "map": pl.String, "uuid": pl.String, "split": pl.String, "difficulty": pl.String,
+    "folder": pl.String, "success": pl.Boolean, "oracle": pl.Boolean, "ne_m": pl.Float64, "spl": pl.Float64,
+    "path_length_m": pl.Float64, "gt_path_length_m": pl.Float64, "steps": pl.Int64, "landing": pl.Boolean,
+    "termination": pl.String, "detail": pl.String, "unparsable": pl.Int64, "final_distance_m": pl.Float64,
+    "min_distance_m": pl.Float64, "log_samples": pl.Int64, "wall_s": pl.Float64, "attempts": pl.Int64,
+    "errors": pl.String, "reused": pl.Boolean, "description": pl.String, "scene_origin": pl.String,
+}
+
+
+def write_episodes_parquet(path: Path, rows: list[dict[str, Any]]) -> None:
+    frame = pl.DataFrame([{k: r.get(k) for k in ROW_SCHEMA} for r in rows], schema=ROW_SCHEMA, orient="row")
+    write_bytes_atomic(path, _parquet_bytes(frame))
+
+
+def _parquet_bytes(frame: pl.DataFrame) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    frame.write_parquet(buf)
+    return buf.getvalue()
+
+
+def resolve_policies(specs: list[str | Policy], preset: str, options: dict[str, Any],
+                     airsim: tuple[str, int] | None) -> list[tuple[str | None, Policy]]:
+    """(spec or None for a policy object, loaded policy): checked here, before anything flies."""
+    out: list[tuple[str | None, Policy]] = []
+    for spec in specs:
+        policy = spec if isinstance(spec, Policy) else load_policy(spec, preset=preset, **options)
+        if policy.name == "expert" and airsim is not None:
+            raise PolicySpecError("the expert plans on the embedded world's maps: it cannot fly a real AirSim (--airsim)")
+        out.append((None if isinstance(spec, Policy) else spec, policy))
+    names = [p.name for _, p in out]
+    if len(set(names)) != len(names):
+        raise PolicySpecError(f"two policies share a name ({', '.join(names)}): their folders would collide")
+    return out
+
+
+def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list[str] | None = None,
+             per_split: int | None = None, control: str = "paper", preset: str = "paper", workers: int = 1,
+             seed: int = 0, airsim: tuple[str, int] | None = None, client: str = "cosysairsim", rrd: bool = False,
+             force: bool = False, spawn_areas: Path | None = None, progress: bool = True,
+             max_steps: int = 200, connect_wait_s: float = 20.0) -> list[PolicyResult]:
+    """Evaluate `specs` (load_policy specs; Policy objects only with workers=1) on the episodes of
+    `source` and write EVAL=`out` (see results.py and report.py). Raises the toolkit's named errors
+    for bad input before anything flies."""
+    from aerialvla.eval.control import CONTROL_MODES
+    from aerialvla.eval.report import write_report
+
+    if control not in CONTROL_MODES:
+        raise ConfigError(f"unknown control mode {control!r}; choose one of {', '.join(CONTROL_MODES)}")
+    cfg = resolve({"preset": preset})
+    episodes = select_episodes(source, splits=splits, per_split=per_split,
+                               description_seed=cfg["ingest"]["description_seed"], spawn_areas=spawn_areas)
+    options = {"land_rate": land_rate(episodes, action_space(preset).land_frames)}
+    policies = resolve_policies(specs, preset, options, airsim)
+    if workers > 1 and any(spec is None for spec, _ in policies):
+        raise PolicySpecError("a policy object (not a spec) can only be evaluated with one worker")
+    if airsim is not None:
+        sim_client.connect(*airsim, client=client, wait_s=connect_wait_s).close()
+    m = cfg["mosaic"]
+    loop = LoopSettings(control=control, preset=preset, mosaic_size=m["size"], mosaic_mode=m["mode"],
+                        mosaic_quality=m["quality"], max_steps=max_steps)
+    settings = EvalSettings(loop=loop, seed=seed, airsim=airsim, client=client, rrd=rrd, connect_wait_s=connect_wait_s)
+    selection = [e.episode_id for e in episodes]
+    code = eval_code_version()
+    out = Path(out)
+    results: list[PolicyResult] = []
+    pool = None
+    try:
+        if workers > 1:
+            pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        for spec, policy in policies:
+            describe = policy.describe()
+            config = {
+                "policy": describe, "control": control, "preset": preset, "seed": seed, "max_steps": max_steps,
+                "mosaic": {k: m[k] for k in ("size", "mode", "quality")},
+                "description_seed": cfg["ingest"]["description_seed"],
+                "simulator": f"airsim {airsim[0]}:{airsim[1]}" if airsim else "embedded", "client": client,
+                "source": str(source), "source_id": stable_hash(str(Path(source).resolve())),
+                "selection": {"splits": sorted({e.split for e in episodes}), "per_split": per_split,
+                              "episodes": len(selection), "ids": stable_hash(selection)},
+            }
+            output = PolicyOutput(out, policy.name)
+            config_hash = output.prepare(config, episodes, force=force)
+            results.append(_evaluate_policy(spec, policy, describe, episodes, output, config_hash, code, settings,
+                                            options, out, pool, progress))
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+        shutdown_worker()
+    write_report(out, results, episodes, settings)
+    return results
+
+
+def _evaluate_policy(spec: str | None, policy: Policy, describe: dict[str, Any], episodes: list[EpisodeSource],
+                     output: PolicyOutput, config_hash: str, code: str, settings: EvalSettings,
+                     options: dict[str, Any], out: Path, pool: ProcessPoolExecutor | None,
+                     progress: bool) -> PolicyResult:
+    result = PolicyResult(policy.name, describe, [], {}, output)
+    rows: dict[str, dict[str, Any]] = {}
+    todo: list[Task] = []
+    for e in episodes:
+        fingerprint = stable_hash({"config": config_hash, "episode": e.content(), "code": code})
+        row = output.reusable(e, fingerprint)
+        if row is not None:
+            rows[e.episode_id] = {**row, "reused": True}
+            continue
+        todo.append(Task(spec or "", tuple(sorted(options.items())), out, policy.name, e, settings, fingerprint,
+                         episode_seed(settings.seed, e.episode_id)))
+    todo.sort(key=lambda t: (t.episode.map_name, t.episode.uuid))  # one map after another: fewer server starts
+    result.reused, result.flown = len(rows), len(todo)
+    bar = tqdm(total=len(episodes), initial=len(rows), desc=f"eval {policy.name}", unit="episode",
+               disable=not progress, file=sys.stderr)
+    bar.set_postfix_str(f"reused {len(rows)}")
+
+    def collect(row: dict[str, Any]) -> None:
+        rows[row["episode_id"]] = {**row, "reused": False}
+        done = [r for r in rows.values() if r["termination"] != "error"]
+        bar.set_postfix_str(f"SR {100 * sum(r['success'] for r in done) / max(1, len(done)):.0f}% reused {result.reused}")
+        bar.update(1)
+
+    if pool is None or not todo:
+        for task in todo:  # one worker: the policy loaded for checking flies (a checkpoint loads once)
+            collect(run_task(task, policy))
+    else:
+        futures = [pool.submit(run_task, t) for t in todo]
+        for fut in as_completed(futures):
+            collect(fut.result())
+    bar.close()
+    ordered = [rows[e.episode_id] for e in episodes]
+    result.rows = ordered
+    splits = [s for s in SPLIT_LABELS if any(e.split == s for e in episodes)]
+    result.metrics = {"policy": describe, **policy_metrics(ordered, splits)}
+    write_episodes_parquet(output.root / "episodes.parquet", ordered)
+    write_json_atomic(output.root / "metrics.json", result.metrics)
+    return result
