@@ -466,14 +466,15 @@ def read_log_ticks(traj_dir: Path) -> list[LogTick]:
         if len(files[tick]) > 1:
             raise LayoutError(f"log tick {tick} has {len(files[tick])} files ({', '.join(p.name for p in files[tick])})")
         path = files[tick][0]
+        name = f"{LOG_DIR}/{path.name}"  # relative to the trajectory folder the caller names
         try:
             out.append(parse_log_record(tick, read_json(path)))
         except (OSError, json.JSONDecodeError, UnicodeDecodeError):
-            raise LayoutError(f"log record {path} cannot be read as JSON") from None
+            raise LayoutError(f"log record {name} cannot be read as JSON") from None
         except LayoutError as e:
-            raise LayoutError(f"log record {path}: {e}") from None
+            raise LayoutError(f"log record {name}: {e}") from None
         if not all(math.isfinite(v) for v in out[-1].position + out[-1].orientation):
-            raise LayoutError(f"log record {path}: position or orientation is not finite")
+            raise LayoutError(f"log record {name}: position or orientation is not finite")
     return out
 
 

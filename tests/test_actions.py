@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from aerialvla.actions import (PRESETS, action_text, body_offsets, dequantize, parse_action_text, quantize,
+from aerialvla.actions import (PRESETS, action_text, body_offsets, dequantize, is_near_zero, parse_action_text, quantize,
                                zero_bins)
 
 
@@ -45,3 +45,12 @@ def test_text_and_parse() -> None:
     assert parse_action_text("Action: 00 49 49 LAND</s>") == ((0, 49, 49), True)
     assert parse_action_text("Action: 12 99 03") == (None, False)  # 99 is no bin
     assert parse_action_text("Action: 12 40") == (None, False)
+
+
+def test_near_zero_is_within_one_bin_of_the_zero_action_on_every_axis() -> None:
+    paper = PRESETS["paper"]
+    for bins in [(0, 49, 49), (1, 48, 50), (1, 50, 48), (0, 48, 48)]:
+        assert is_near_zero(bins, paper), bins
+    for bins in [(2, 49, 49), (0, 47, 49), (0, 51, 49), (0, 49, 47), (0, 49, 51), (98, 49, 49)]:
+        assert not is_near_zero(bins, paper), bins
+    assert dequantize([1, 48, 50], paper).tolist() == pytest.approx([5 / 98, -10 / 98, 2 * math.pi / 98])

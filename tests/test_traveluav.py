@@ -5,6 +5,7 @@ import pytest
 
 from aerialvla import traveluav as tu
 from aerialvla.errors import LayoutError
+from aerialvla.policy import SceneObjectSpec
 
 
 def test_depth_encoding_boundaries() -> None:
@@ -69,3 +70,69 @@ def test_spawn_area_table(tmp_path) -> None:
     (tmp_path / "bad.json").write_text(json.dumps({"MapA": [[1, 2, 3]]}))
     with pytest.raises(LayoutError, match="fewer than 12"):
         tu.read_spawn_areas(tmp_path / "bad.json")
+
+
+def test_scene_file_round_trip_and_its_absence(tmp_path) -> None:
+    w = tu.TrajectoryWriter(tmp_path, "MapA", "u1")
+    objects = [
+        SceneObjectSpec("target_car_red_10", "red_car", (1.0, 2.0, 0.0), (0.0, 0.0, 0.0, 1.0), (1.0, 1.0, 1.0), True),
+        SceneObjectSpec("distractor_10_colour_car_blue", "blue_car", (9.0, -4.5, 0.0), (0.0, 0.0, 0.7071067811865475,
+                        0.7071067811865476), (1.0, 1.0, 1.0), False),
+    ]
+    assert tu.read_scene(w.dir) is None  # an older recording: no scene file
+    w.write_scene(objects)
+    assert tu.read_scene(w.dir) == tuple(objects)
+    data = json.loads((w.dir / tu.SCENE_FILE).read_text())
+    assert data["version"] == 1 and [o["role"] for o in data["objects"]] == ["target", "distractor"]
+    data["objects"][1]["role"] = "target"
+    (w.dir / tu.SCENE_FILE).write_text(json.dumps(data))
+    with pytest.raises(LayoutError, match="exactly one target, it names 2"):
+        tu.read_scene(w.dir)
+    (w.dir / tu.SCENE_FILE).write_text('{"objects": [{"name": "x"}]}')
+    with pytest.raises(LayoutError, match="lacks objects"):
+        tu.read_scene(w.dir)
+
+
+def test_spawn_objects_as_the_benchmark_reads_the_table(tmp_path) -> None:
+    row = [10, 20, -1, 12, 22, 0, 0, 0, 90, 11.0, 21.0, -0.5, 0.5, 0.1, 0.2, 0.3, "SM_Car", 2.0]
+    (tmp_path / "t.json").write_text(json.dumps({"MapA": [row, [1, 2, 3]], "MapB": []}))
+    [area] = tu.read_spawn_objects(tmp_path / "t.json")["MapA"]  # the 3-field entry is skipped, as the benchmark skips it
+    assert area.key == (11.0, 21.0, -0.5)  # box min + (1, 1, 0.5), not the object position
+    assert area.position == (11.0, 21.0, -0.5) and area.orientation == (0.1, 0.2, 0.3, 0.5)  # w x y z -> x y z w
+    assert (area.asset, area.scale) == ("SM_Car", 2.0)
+    bad = list(row)
+    bad[16] = 7
+    (tmp_path / "bad.json").write_text(json.dumps({"MapA": [bad]}))
+    with pytest.raises(LayoutError, match="asset name"):
+        tu.read_spawn_objects(tmp_path / "bad.json")
+
+
+def test_log_ticks_name_the_broken_file(tmp_path) -> None:
+    w = tu.TrajectoryWriter(tmp_path, "MapA", "u1")
+    for tick in range(3):
+        w.write_log(tick, tu.make_log_record(tick, [tick, 0, -5], [0, 0, 0, 1]))
+    assert [t.position for t in tu.read_log_ticks(w.dir)] == [(0.0, 0.0, -5.0), (1.0, 0.0, -5.0), (2.0, 0.0, -5.0)]
+    (w.dir / "log" / "000001.json").write_text("{not json")
+    with pytest.raises(LayoutError, match="000001.json cannot be read as JSON"):
+        tu.read_log_ticks(w.dir)
+    (w.dir / "log" / "000001.json").write_text('{"sensors": {"state": {"position": [1, 0]}}}')
+    with pytest.raises(LayoutError, match="000001.json: log record lacks"):
+        tu.read_log_ticks(w.dir)
+
+
+def test_log_record_gps_sits_where_the_benchmark_has_it() -> None:
+    assert list(tu.make_log_record(0, [0, 0, 0], [0, 0, 0, 1])["sensors"]["state"]) == [
+        "position", "orientation", "linear_velocity", "linear_acceleration", "angular_velocity",
+        "angular_acceleration", "collision", "timestamp"]
+    state = tu.make_log_record(0, [0, 0, 0], [0, 0, 0, 1], gps_location=[47.6, -122.1, 122.0])["sensors"]["state"]
+    assert list(state)[-3:] == ["collision", "gps_location", "timestamp"] and state["gps_location"] == [47.6, -122.1, 122.0]
+
+
+def test_merged_data_holds_every_tick_and_the_image_ticks(tmp_path) -> None:
+    ticks = [tu.LogTick(t, None, (float(t), 0.0, -2.0), (0.0, 0.0, 0.0, 1.0), None, None) for t in range(7)]
+    path = tu.write_merged_data(tmp_path / "MapA" / "u1", ticks, [0, 5], "<image>\nFly and find the target. a car")
+    merged = json.loads(path.read_text())
+    assert [p["position"] for p in merged["trajectory_raw_detailed"]] == [[float(t), 0.0, -2.0] for t in range(7)]
+    assert merged["index"] == [0, 5] and merged["length"] == 2
+    assert [p["position"][0] for p in merged["trajectory_raw"]] == [0.0, 5.0]
+    assert merged["conversations"][0] == {"from": "human", "value": "<image>\nFly and find the target. a car"}

@@ -48,7 +48,8 @@ FACE_M = 0.5
 
 
 @lru_cache(maxsize=4)
-def _map(map_name: str) -> World:
+def map_world(map_name: str) -> World:
+    """The map as built (shared: copy it before spawning anything into it)."""
     return build_world(map_name)
 
 
@@ -71,7 +72,7 @@ class ExpertPolicy(Policy):
     def reset(self, episode: Episode) -> None:
         if episode.scene is None or episode.reference_path is None or episode.target is None:
             raise PolicySpecError("the expert is privileged: it needs the episode's scene, target and path")
-        world = copy.deepcopy(_map(episode.map_name))
+        world = copy.deepcopy(map_world(episode.map_name))
         for o in episode.scene:
             world.spawn_object(object_from_asset(o.name, o.asset, o.position, yaw_of(o.orientation)))
         ref = np.asarray(episode.reference_path, dtype=np.float64)

@@ -121,11 +121,12 @@ def _plots(out: Path, results: Sequence[Any], episodes: Sequence[EpisodeSource],
     for i, r in enumerate(results):
         for ax, key in zip(axes, ("sr", "spl")):
             values = [r.metrics["splits"][s]["full"][key] or 0.0 for s in splits]
-            ax.bar([k + i * width for k in range(len(splits))], values, width, label=r.name,
-                   color=_COLOURS[i % len(_COLOURS)])
+            bars = ax.bar([k + i * width for k in range(len(splits))], values, width, label=r.name,
+                          color=_COLOURS[i % len(_COLOURS)])
+            ax.bar_label(bars, fmt="%.0f", fontsize=7)  # a zero bar is invisible without its label
     for ax, title in zip(axes, ("SR (%)", "SPL (%)")):
         ax.set_xticks([k + 0.4 - width / 2 for k in range(len(splits))], [SPLIT_LABELS[s] for s in splits], fontsize=8)
-        ax.set_ylim(0, 100)
+        ax.set_ylim(0, 108)
         ax.set_title(title)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
@@ -137,8 +138,12 @@ def _plots(out: Path, results: Sequence[Any], episodes: Sequence[EpisodeSource],
         fig, axes = plt.subplots(1, len(sample), figsize=(4.6 * len(sample), 4.6), squeeze=False)
         for ax, e in zip(axes[0], sample):
             _paths_panel(ax, e, results, embedded=settings.airsim is None)
-        axes[0][0].legend(fontsize=7, loc="best")
-        fig.tight_layout()
+        handles, labels = axes[0][0].get_legend_handles_labels()
+        labels = [label.split(" (")[0] for label in labels]  # the policy, not this panel's ending
+        fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 8), fontsize=8, frameon=False)
+        fig.suptitle("v: landed, x: ended otherwise; dotted: 20 m around the target; grey: obstacles by height",
+                     fontsize=8)
+        fig.tight_layout(rect=(0, 0.07, 1, 0.96))
         made.append(_save(fig, out / PLOTS / "flight_paths.png", "Top-down flight paths for a sample of episodes"))
         plt.close(fig)
     return made
@@ -182,9 +187,9 @@ def _footprint(ax: Any, e: EpisodeSource, lo: Any, hi: Any) -> None:
     """The map's obstacles seen from above (east right, north up), shaded by height."""
     from matplotlib.patches import Circle, Rectangle
 
-    from aerialvla.eval.expert import _map
+    from aerialvla.eval.expert import map_world
 
-    for ob in _map(e.map_name).obstacles_2d():
+    for ob in map_world(e.map_name).obstacles_2d():
         if ob[0] == "box":
             _, x0, y0, x1, y1, top = ob
             if x1 < lo[0] or x0 > hi[0] or y1 < lo[1] or y0 > hi[1]:

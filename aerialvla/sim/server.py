@@ -516,8 +516,11 @@ class AirSimApi:
                            f"and AirSim's {sorted(_AIRSIM_CAMERAS)}")
         return spec
 
-    def sim_get_images(self, requests: Any, vehicle_name: Any = "") -> list[dict]:
+    def sim_get_images(self, requests: Any, vehicle_name: Any = "", external: Any = False) -> list[dict]:
+        """`external` is AirSim 1.8.1's third argument (cosysairsim sends two): only vehicle cameras are served."""
         vehicle = self._vehicle(vehicle_name)
+        if _bool(external, "external"):
+            raise RpcError("external cameras are not served (external=False)")
         if not isinstance(requests, list):
             raise RpcError(f"requests must be an array of ImageRequest, got {type(requests).__name__}")
         parsed = [_image_request(r, i) for i, r in enumerate(requests)]

@@ -162,6 +162,12 @@ def test_bad_image_requests_get_errors_and_the_server_keeps_serving(client) -> N
         client.simGetImages([airsim.ImageRequest("FrontCamera", airsim.ImageType.SurfaceNormals)])
     with pytest.raises(RPCError, match="depth images only"):
         client.simGetImages([airsim.ImageRequest("FrontCamera", 0, True, False)])
+    # AirSim 1.8.1's client sends a third argument, `external`: vehicle cameras are served, external ones not
+    request = airsim.ImageRequest("FrontCamera", 0, False, True)
+    (r,) = client.client.call("simGetImages", [request], "", False)
+    assert r["width"] == 256 and r["image_data_uint8"][:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(RPCError, match="external cameras are not served"):
+        client.client.call("simGetImages", [request], "", True)
     assert client.ping() is True
 
 
@@ -312,6 +318,21 @@ def test_spawn_a_catalogue_object_see_it_and_destroy_it(client) -> None:
         client.simSpawnObject("y", "car", spot, airsim.Vector3r(2, 2, 2))
     assert client.simDestroyObject("target_red_car") is True
     assert client.simListSceneObjects("target_.*") == []
+
+
+def test_a_server_started_with_exit_with_stdin_stops_when_its_stdin_closes() -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "aerialvla.sim.server", "--map", "LowTown", "--port", "0",
+                             "--exit-with-stdin"], cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("serving LowTown on 127.0.0.1:")
+        assert proc.poll() is None
+        proc.stdin.close()  # what a parent's death does to the pipe
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdout.close()
 
 
 def test_server_module_runs_as_a_subprocess_on_a_real_map() -> None:

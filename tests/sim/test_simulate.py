@@ -8,7 +8,8 @@ import pytest
 
 from aerialvla import traveluav as tu
 from aerialvla.sim import simulate as sim
-from aerialvla.sim.catalogue import CATALOGUE
+from aerialvla.geometry import yaw_of
+from aerialvla.sim.catalogue import CATALOGUE, distractors_of
 from aerialvla.sim.expert import PilotProfile
 from aerialvla.sim.maps import DEFAULT_MAPS
 from aerialvla.sim.recorder import EpisodeResult, fly_episode
@@ -171,3 +172,25 @@ def test_per_map_episode_counts_and_an_unknown_split_is_refused(tmp_path):
     assert report.requested == 1 and [(r.map_name, r.index) for r in report.written] == [("ForestPark", 0)]
     with pytest.raises(ValueError, match="unknown split"):
         sim.simulate(tmp_path, ["CityBlocks"], 1, 5, 1, progress=False, profile=TINY, splits=["val"])
+
+
+def test_the_scene_file_names_what_the_episode_spawned_and_images_can_be_left_out(tmp_path):
+    with_images = sim.simulate(tmp_path / "a", ["LowTown"], 1, 9, 1, progress=False, profile=TINY)
+    without = sim.simulate(tmp_path / "b", ["LowTown"], 1, 9, 1, progress=False, profile=TINY, images=False)
+    [r] = with_images.written
+    uid = sim.episode_uuid(9, "LowTown", 0)
+    a, b = tmp_path / "a" / "LowTown" / uid, tmp_path / "b" / "LowTown" / uid
+    assert sorted(p.name for p in b.iterdir()) == ["log", "mark.json", "object_description.json", "scene_objects.json"]
+    ha, hb = tree_hashes(tmp_path / "a"), tree_hashes(tmp_path / "b")
+    assert {k: v for k, v in ha.items() if "camera" not in k} == hb  # same flight, same split files (frame counts)
+    assert without.splits == with_images.splits and with_images.splits["train"] == [(f"LowTown/{uid}", r.n_image_frames)]
+    # the objects are the attempt's target and the two distractors placed for it, as the server spawns them
+    world, spec, _ = sim.prepare_attempt("LowTown", 9, 0, r.attempt, TINY)
+    expected = [spec.target, *distractors_of(world, spec.target)]
+    scene = tu.read_scene(a)
+    assert [o.name for o in scene] == [o.name for o in expected] and len(scene) == 3
+    assert scene[0].is_target and not any(o.is_target for o in scene[1:])
+    assert scene[0].name == tu.read_mark_target(a)[0] == r.object_name
+    for o, obj in zip(scene, expected):
+        assert o.asset == f"{obj.colour}_{obj.category}" and o.position == obj.position and o.scale == (1.0, 1.0, 1.0)
+        assert yaw_of(o.orientation) == pytest.approx(obj.yaw, abs=1e-12)
