@@ -42,7 +42,12 @@ from pipeline.atomic import write_bytes_atomic, write_json_atomic
 from pipeline.hashing import stable_hash
 
 ATTEMPTS = 2
-_CODE_DIRS = ("eval", "sim")
+SERVERS_PER_WORKER = 3  # embedded servers a worker keeps running (least recently used stopped first)
+# What an episode's flight depends on: the shared conventions, the loop, the embedded world and the
+# checkpoint policy's code (training's aerialvla/vla/, when present); not the curation.
+_CODE_MODULES = ("actions", "config", "errors", "geometry", "hints", "mosaic", "policy", "prompt", "trajectory",
+                 "traveluav")
+_CODE_DIRS = ("eval", "sim", "vla")
 
 
 @dataclass(frozen=True)
@@ -79,11 +84,10 @@ class PolicyResult:
 
 
 def eval_code_version() -> str:
-    """sha256 over the code an episode's flight depends on: aerialvla's shared modules, the loop
-    and the embedded world (not the curation's stages)."""
+    """sha256 over the code an episode's flight depends on (_CODE_MODULES, _CODE_DIRS)."""
     root = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
-    for path in [*sorted(root.glob("*.py")), *(p for d in _CODE_DIRS for p in sorted((root / d).rglob("*.py")))]:
+    for path in [*(root / f"{m}.py" for m in _CODE_MODULES), *(p for d in _CODE_DIRS for p in sorted((root / d).rglob("*.py")))]:
         h.update(str(path.relative_to(root)).encode())
         h.update(path.read_bytes())
     return h.hexdigest()[:16]
@@ -111,12 +115,20 @@ def _policy(task: Task) -> Policy:
     return _WORKER.policies[key]
 
 
+def _link_key(task: Task) -> str:
+    return "airsim" if task.settings.airsim else task.episode.map_name
+
+
 def _link(task: Task, *, fresh: bool) -> sim_client.AirSimLink:
     s = task.settings
-    key = "airsim" if s.airsim else task.episode.map_name
+    key = _link_key(task)
     if fresh or (key in _WORKER.links and _WORKER.links[key][0] is not None and not _WORKER.links[key][0].alive):
         _drop_link(key)
-    if key not in _WORKER.links:
+    if key in _WORKER.links:
+        _WORKER.links[key] = _WORKER.links.pop(key)  # most recently used last
+    else:
+        while len(_WORKER.links) >= SERVERS_PER_WORKER:
+            _drop_link(next(iter(_WORKER.links)))
         server = None
         if s.airsim:
             host, port = s.airsim
@@ -160,10 +172,11 @@ def run_task(task: Task, policy: Policy | None = None) -> dict[str, Any]:
             flight = fly(link, policy, task.episode, task.settings.loop, task.seed, keep_mosaics=task.settings.rrd)
         except PolicyFailure as e:
             errors.append(str(e))
+            _drop_link(_link_key(task))  # its cleanup may have failed: the next episode gets a fresh server
             break
         except SimulatorError as e:
             errors.append(f"attempt {attempt}: {e}")
-            _drop_link("airsim" if task.settings.airsim else task.episode.map_name)
+            _drop_link(_link_key(task))
             continue
         row = flight_row(task.episode, flight, wall_s=time.perf_counter() - t0, attempts=attempt, errors=errors)
         writer = out.episode_writer(task.episode)
