@@ -79,6 +79,7 @@ class PolicyOutput:
             if not force:
                 raise EvalOutputError(f"{self.root} exists and is not an evaluation folder; pass --force to replace it")
             shutil.rmtree(self.root)
+        write_json_atomic(path, {"config": config, "config_hash": config_hash})  # first: a kill after it resumes
         ids = {e.uuid for e in episodes}
         if self.results.is_dir():
             stray = [p.name for p in self.results.iterdir() if not (p.is_dir() and _uuid_of(p.name) in ids)]
@@ -91,7 +92,6 @@ class PolicyOutput:
         if self.staging.exists():
             shutil.rmtree(self.staging)  # left by a killed run
         self.results.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(path, {"config": config, "config_hash": config_hash})
         for e in episodes:
             tu.write_merged_data(self.source_dir(e), _ticks(e), e.image_ticks, _instruction(e))
         return config_hash

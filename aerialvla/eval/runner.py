@@ -300,24 +300,26 @@ def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list
     selection = [e.episode_id for e in episodes]
     code = eval_code_version()
     out = Path(out)
+    prepared = []  # every policy's folder checked (and its config recorded) before anything flies
+    for spec, policy in policies:
+        describe = policy.describe()
+        config = {
+            "policy": describe, "control": control, "preset": preset, "seed": seed, "max_steps": max_steps,
+            "mosaic": {k: m[k] for k in ("size", "mode", "quality")},
+            "description_seed": cfg["ingest"]["description_seed"],
+            "simulator": f"airsim {airsim[0]}:{airsim[1]}" if airsim else "embedded", "client": client,
+            "source": str(source), "source_id": stable_hash(str(Path(source).resolve())),
+            "selection": {"splits": sorted({e.split for e in episodes}), "per_split": per_split,
+                          "episodes": len(selection), "ids": stable_hash(selection)},
+        }
+        output = PolicyOutput(out, policy.name)
+        prepared.append((spec, policy, describe, output, output.prepare(config, episodes, force=force)))
     results: list[PolicyResult] = []
     pool = None
     try:
         if workers > 1:
             pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-        for spec, policy in policies:
-            describe = policy.describe()
-            config = {
-                "policy": describe, "control": control, "preset": preset, "seed": seed, "max_steps": max_steps,
-                "mosaic": {k: m[k] for k in ("size", "mode", "quality")},
-                "description_seed": cfg["ingest"]["description_seed"],
-                "simulator": f"airsim {airsim[0]}:{airsim[1]}" if airsim else "embedded", "client": client,
-                "source": str(source), "source_id": stable_hash(str(Path(source).resolve())),
-                "selection": {"splits": sorted({e.split for e in episodes}), "per_split": per_split,
-                              "episodes": len(selection), "ids": stable_hash(selection)},
-            }
-            output = PolicyOutput(out, policy.name)
-            config_hash = output.prepare(config, episodes, force=force)
+        for spec, policy, describe, output, config_hash in prepared:
             results.append(_evaluate_policy(spec, policy, describe, episodes, output, config_hash, code, settings,
                                             options, out, pool, progress))
     finally:
