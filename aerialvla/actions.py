@@ -1,7 +1,11 @@
-"""The action space: body-frame offsets between image frames, 99-level bins, and their text.
+"""The action space: heading-frame offsets between image frames, 99-level bins, and their text.
 
 a = (dx, dz, dpsi): forward metres, vertical metres (NED: positive is down), yaw change radians,
-from one image frame to the next, in the heading frame of the earlier frame.
+from one image frame to the next (one image step, 5 log ticks), in the heading (yaw-only) frame of
+the earlier frame. The paper says "body frame"; we drop roll and pitch on purpose: a multirotor
+tilts to accelerate, and in the tilted body frame part of the forward motion would show as dz (and
+climbing as dx). The heading frame keeps dz vertical, and it is the frame the closed loop executes
+(level velocity along the heading, vertical along NED z).
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from aerialvla.errors import ConfigError
-from aerialvla.geometry import heading_to_body, wrap_angle
+from aerialvla.geometry import world_to_heading, wrap_angle
 
 N_BINS = 99
 LAND_TEXT = " LAND"
@@ -29,7 +33,7 @@ class ActionSpace:
     dx: tuple[float, float]
     dz: tuple[float, float]
     dpsi: tuple[float, float]
-    land_frames: int  # paper: the terminal frame only; released code: the last two
+    land_frames: int  # how many trailing frames carry LAND: paper the terminal frame only, released code the last two
 
     def bounds(self) -> np.ndarray:
         return np.array([self.dx, self.dz, self.dpsi], dtype=np.float64)
@@ -51,14 +55,22 @@ def preset(name: str) -> ActionSpace:
         raise ConfigError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}") from None
 
 
-def body_offsets(p0: ArrayLike, yaw0: float, p1: ArrayLike, yaw1: float) -> tuple[float, float, float]:
-    """(dx, dz, dpsi) from pose 0 to pose 1, in the heading frame of pose 0.
+def is_terminal(frames_after: int, land_frames: int) -> bool:
+    """A frame with fewer than `land_frames` pose-valid image frames after it is terminal: it
+    carries the zero action and LAND (never a straight-flight label)."""
+    return frames_after < land_frames
 
-    The heading (yaw-only) frame keeps dz vertical: tilt while accelerating would otherwise leak
-    forward motion into dz. The closed loop executes the same convention (level velocity along
-    the heading, vertical along NED z)."""
-    d = heading_to_body(yaw0, np.asarray(p1, dtype=np.float64) - np.asarray(p0, dtype=np.float64))
+
+def body_offsets(p0: ArrayLike, yaw0: float, p1: ArrayLike, yaw1: float) -> tuple[float, float, float]:
+    """(dx, dz, dpsi) from pose 0 to pose 1, in the heading frame of pose 0 (see the module note)."""
+    d = world_to_heading(yaw0, np.asarray(p1, dtype=np.float64) - np.asarray(p0, dtype=np.float64))
     return float(d[0]), float(d[2]), float(wrap_angle(yaw1 - yaw0))
+
+
+def step_yaw_rate(yaw0: float, yaw1: float, step_s: float) -> float:
+    """The label's own turn rate: the action's dpsi (yaw change to the next image frame, wrapped)
+    divided by the image step."""
+    return float(wrap_angle(yaw1 - yaw0)) / step_s
 
 
 def quantize(values: ArrayLike, space: ActionSpace) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -75,10 +87,21 @@ def quantize(values: ArrayLike, space: ActionSpace) -> tuple[np.ndarray, np.ndar
 
 
 def dequantize(bins: ArrayLike, space: ActionSpace) -> np.ndarray:
-    """value = bin / 98 * (max - min) + min."""
+    """value = bin / 98 * (max - min) + min, so that quantize(dequantize(b)) == b.
+
+    The formula lands on a bin's lower edge, and float rounding puts it just below the edge for
+    about one bin in six (which the truncating quantizer then maps to the bin below); such a value
+    is nudged up by the float spacing of the axis range, a few times at most (a few 1e-15)."""
     bb = np.asarray(bins, dtype=np.float64)
     b = space.bounds()
-    return bb / (N_BINS - 1) * (b[:, 1] - b[:, 0]) + b[:, 0]
+    width = b[:, 1] - b[:, 0]
+    v = bb / (N_BINS - 1) * width + b[:, 0]
+    for _ in range(8):
+        below = quantize(v, space)[0] < bb
+        if not below.any():
+            break
+        v = np.where(below, v + np.spacing(width), v)
+    return v
 
 
 def zero_bins(space: ActionSpace) -> tuple[int, int, int]:

@@ -15,6 +15,7 @@ import typer
 
 from aerialvla import __version__
 from aerialvla.errors import AerialVLAError
+from stages import STAGE_ORDER  # names only: the stage modules are imported when a command runs
 
 app = typer.Typer(
     help="Turn drone flight recordings (TravelUAV layout) into auditable VLA training data.",
@@ -53,42 +54,48 @@ SplitsOpt = Annotated[Optional[Path], typer.Option("--splits", help="Folder with
                                                    "unseen_valset.json. Default: the source folder.")]
 SpawnOpt = Annotated[Optional[Path], typer.Option("--spawn-areas", help="map_spawnarea_info.json: snap targets to the "
                                                   "official evaluation's object positions.")]
+LicenseOpt = Annotated[Optional[str], typer.Option("--license", help="Licence id for the data card's front matter "
+                                                   "(e.g. cc-by-4.0; config key dataset.license). Default: unknown.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", help="No progress bars.")]
 
 
+def recorded_path(path: Path) -> str:
+    """How a run records an input location: as given when it is a plain relative path, else the
+    folder's name, so no manifest, card or shard holds a path of this machine."""
+    if not path.is_absolute() and ".." not in path.parts and path.parts:
+        return path.as_posix()
+    return path.resolve().name
+
+
 def _context(source: Path | None, out: Path | None, config: Path | None, preset: str | None,
-             splits: Path | None, spawn_areas: Path | None, progress: bool) -> tuple[Any, dict[str, Any]]:
+             splits: Path | None, spawn_areas: Path | None, license: str | None, progress: bool) -> tuple[Any, dict[str, Any]]:
     from aerialvla.config import load_config_file, resolve
-    from pipeline.hashing import code_version, stable_hash
+    from aerialvla.run_manifest import header
     from pipeline.stage import RunContext
-    from stages.shards import content_config
     from stages.sources import check_source
 
-    if source is None:
-        source = _embedded_source(progress)
-    source = source.resolve()
-    check_source(source)
     overrides: dict[str, Any] = load_config_file(config) if config else {}
     if preset:
         overrides["preset"] = preset
-    cfg = resolve(overrides)
-    cfg["name"] = cfg["name"] or source.name
+    if license:
+        overrides["dataset"] = {**overrides.get("dataset", {}), "license": license}
+    cfg = resolve(overrides)  # a bad preset or config fails here, before any source is prepared
     for label, path in (("splits folder", splits), ("spawn-area table", spawn_areas)):
         if path is not None and not path.exists():
             fail(f"{label} {path} does not exist")
-    cfg["inputs"] = {"splits_dir": str(splits.resolve()) if splits else None,
-                     "spawn_areas": str(spawn_areas.resolve()) if spawn_areas else None}
+    if source is None:
+        source = _embedded_source(progress)
+    check_source(source)
+    cfg["name"] = cfg["name"] or source.resolve().name
     out = (out or DEFAULT_RUNS / cfg["name"]).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    ctx = RunContext(out_dir=out, source_root=source, config=cfg, code_version=code_version())
-    header = {
-        "toolkit": {"name": "aerialvla-data", "version": __version__, "code_version": ctx.code_version},
-        "dataset": {"name": cfg["name"], "source": str(source)},
-        "preset": cfg["preset"],
-        "config": cfg,
-        "config_hash": stable_hash(content_config(cfg)),
-    }
-    return ctx, header
+    inputs = {"splits_dir": str(splits.resolve()) if splits else None,
+              "spawn_areas": str(spawn_areas.resolve()) if spawn_areas else None}
+    ctx = RunContext(out_dir=out, source_root=source.resolve(), config=cfg, inputs=inputs)
+    hdr = header(name=cfg["name"], source=recorded_path(source), license=cfg["dataset"]["license"],
+                 splits=recorded_path(splits) if splits else None,
+                 spawn_areas=recorded_path(spawn_areas) if spawn_areas else None, config=cfg)
+    return ctx, hdr
 
 
 def _embedded_source(progress: bool) -> Path:
@@ -109,28 +116,32 @@ def _print_stage(report: Any) -> None:
 def curate(
     source: SourceOpt = None, out: OutOpt = None, config: ConfigOpt = None, preset: PresetOpt = None,
     workers: WorkersOpt = _default_workers(), splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
+    license: LicenseOpt = None,
     card_dir: Annotated[Path, typer.Option("--card-dir", help="Where the data card goes (one folder per dataset).")] = DEFAULT_CARDS,
     quiet: QuietOpt = False,
 ) -> None:
     """Curate a dataset: every stage, then the ledger, the manifest and the data card.
 
     Stages: ingest, mosaic, hints, geofilter, binning, shards. Completed work is skipped; an
-    interrupted run resumes where it stopped, with byte-identical results."""
+    interrupted run resumes where it stopped, with byte-identical results. The source is recorded
+    as given (a relative path) or by its folder name, never as an absolute path."""
+    from aerialvla.run_manifest import RunManifest
     from pipeline.run import ReconciliationError, run_pipeline
-    from stages import STAGES
+    from stages import all_stages
 
     try:
-        ctx, header = _context(source, out, config, preset, splits, spawn_areas, not quiet)
-        typer.echo(f"curating {ctx.source_root} -> {ctx.out_dir} (preset {ctx.config['preset']}, {workers} worker(s))", err=True)
-        report = run_pipeline(STAGES, ctx, workers=workers, progress=not quiet, header=header, on_stage=_print_stage)
+        ctx, header = _context(source, out, config, preset, splits, spawn_areas, license, not quiet)
+        typer.echo(f"curating {header['dataset']['source']} -> {ctx.out_dir} (preset {ctx.config['preset']}, "
+                   f"{workers} worker(s))", err=True)
+        report = run_pipeline(all_stages(), ctx, workers=workers, progress=not quiet, header=header, on_stage=_print_stage)
         card = _write_cards(ctx.out_dir, card_dir / ctx.config["name"])
+        m = RunManifest.from_json(report.manifest)
     except (AerialVLAError, ReconciliationError) as e:
         fail(str(e))
-    t = report.manifest["totals"]
-    g = report.manifest["geofilter"]
-    typer.echo(f"frames in {t['frames_in']}: kept {t['kept']}, dropped {t['dropped']} (geofilter {g['drop_percent_of_input']:.2f}% "
-               f"of input, {g['evasions']} evasions kept), quarantined {t['quarantined']}", err=True)
-    typer.echo(f"shards: {len(report.manifest['shards'])} files in {ctx.out_dir / 'shards'}; ledger {ctx.out_dir / 'ledger.parquet'}; "
+    t, g = m.totals, m.geofilter
+    typer.echo(f"frames in {t.received}: kept {t.kept}, dropped {t.dropped} (geofilter {g.drop_percent_of_input:.2f}% "
+               f"of input, {g.evasions} evasions kept), quarantined {t.quarantined}", err=True)
+    typer.echo(f"shards: {len(m.shards)} files in {ctx.out_dir / 'shards'}; ledger {ctx.out_dir / 'ledger.parquet'}; "
                f"data card {card}", err=True)
 
 
@@ -153,13 +164,13 @@ def _make_stage_command(name: str) -> None:
         workers: WorkersOpt = _default_workers(), splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
         quiet: QuietOpt = False,
     ) -> None:
-        from pipeline.runner import StageOrderError
+        from pipeline.parts import StageOrderError
         from pipeline.run import run_pipeline
-        from stages import STAGES
+        from stages import all_stages
 
         try:
-            ctx, _ = _context(source, out, config, preset, splits, spawn_areas, not quiet)
-            run_pipeline(STAGES, ctx, workers=workers, progress=not quiet, only=name, on_stage=_print_stage)
+            ctx, _ = _context(source, out, config, preset, splits, spawn_areas, None, not quiet)
+            run_pipeline(all_stages(), ctx, workers=workers, progress=not quiet, only=name, on_stage=_print_stage)
         except (AerialVLAError, StageOrderError) as e:
             fail(str(e))
 
@@ -167,7 +178,7 @@ def _make_stage_command(name: str) -> None:
     stage_app.command(name)(command)
 
 
-for _name in ("ingest", "mosaic", "hints", "geofilter", "binning", "shards"):
+for _name in STAGE_ORDER:
     _make_stage_command(_name)
 
 
@@ -206,12 +217,14 @@ def viz(
     out: Annotated[Optional[Path], typer.Option("--out", help="The .rrd to write. Default: RUN/geofilter.rrd")] = None,
     max_frames: Annotated[int, typer.Option("--max-frames", min=1, help="Log at most this many filter decisions "
                                             "(each brings its whole trajectory; keeps the file small on big runs).")] = 500,
+    source: Annotated[Optional[Path], typer.Option("--source", help="The run's source folder (for the depth images). "
+                                                   "Default: the source as the manifest records it, from here.")] = None,
 ) -> None:
     """Write a Rerun recording (.rrd, no viewer needed) of the geometry filter's decisions."""
     from aerialvla.viz import write_recording
 
     try:
-        path = write_recording(run, out or run / "geofilter.rrd", max_frames=max_frames)
+        path = write_recording(run, out or run / "geofilter.rrd", source_root=source, max_frames=max_frames)
     except (AerialVLAError, FileNotFoundError) as e:
         fail(str(e))
     typer.echo(f"wrote {path}  (open with: rerun {path})")
@@ -223,12 +236,12 @@ def card(
     card_dir: Annotated[Optional[Path], typer.Option("--card-dir", help="Default: data_cards/NAME.")] = None,
 ) -> None:
     """Regenerate the data card of a run from its manifest and ledger."""
-    import json
+    from aerialvla.run_manifest import RunManifest
 
     try:
-        name = json.loads((run / "manifest.json").read_text())["dataset"]["name"]
+        name = RunManifest.load(run).dataset.name
         path = _write_cards(run, card_dir or DEFAULT_CARDS / name)
-    except (AerialVLAError, FileNotFoundError, KeyError) as e:
+    except (AerialVLAError, FileNotFoundError) as e:
         fail(f"{run} is not a completed run: {e}")
     typer.echo(f"wrote {path}")
 

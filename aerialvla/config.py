@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -15,21 +16,27 @@ from typing import Any
 
 from aerialvla.actions import PRESETS, preset
 from aerialvla.errors import ConfigError
+from aerialvla.geofilter import YAW_RATE_SOURCES
+from aerialvla.traveluav import LOG_PERIOD_S, image_step_s
 
 DEFAULTS: dict[str, Any] = {
     "name": None,  # dataset name; None -> the source folder's name
     "preset": "paper",
+    "dataset": {"license": "unknown"},  # the card's `license` (a Hugging Face licence id, e.g. "cc-by-4.0")
     "ingest": {
         "image_size": [256, 256],  # width, height every RGB view must have
         "quaternion_tolerance": 1e-3,  # |norm - 1| above this quarantines the frame
         "description_seed": 0,  # seeds the per-trajectory choice among object descriptions
         "easy_max_path_m": 250.0,  # ground-truth path length <= this is "easy"
-        "log_period_s": 0.1,
+        "log_period_s": LOG_PERIOD_S,  # an image frame (and one action step) every IMAGE_EVERY = 5 periods
     },
     "mosaic": {"size": 224, "quality": 95, "mode": None},  # mode None -> the preset's
     "hints": {"bearing_noise_deg": 0.0, "noise_seed": 0},
     "geofilter": {
         "bearing_threshold_deg": 60.0,
+        # "step": the label's own turn (yaw change to the next image frame / image step); "imu":
+        # the IMU's instantaneous yaw rate at the frame
+        "yaw_rate_source": "step",
         # None -> one yaw bin per image step of the preset's action space (see `yaw_rate_eps`)
         "yaw_rate_eps_rad_s": None,
         "depth_threshold_m": 20.0,
@@ -40,7 +47,9 @@ DEFAULTS: dict[str, Any] = {
 }
 
 PRESET_MOSAIC = {"paper": "direct", "aerovla": "aerovla"}
-IMAGE_STEP_S = 0.5  # 5 log ticks of 0.1 s
+# Config sections that describe the dataset, not its content: they never change a shard's bytes.
+DESCRIPTIVE_KEYS = ("name", "dataset")
+_LICENSE = re.compile(r"[a-z0-9][a-z0-9.+-]*")
 
 
 def _merge(base: dict[str, Any], override: Mapping[str, Any], path: str = "") -> dict[str, Any]:
@@ -78,20 +87,29 @@ def resolve(overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     if cfg["mosaic"]["mode"] is None:
         cfg["mosaic"]["mode"] = PRESET_MOSAIC[cfg["preset"]]
     cfg["binning"] = {"preset": space.name, "dx": list(space.dx), "dz": list(space.dz), "dpsi": list(space.dpsi), "land_frames": space.land_frames}
+    period = cfg["ingest"]["log_period_s"]
+    if not (isinstance(period, (int, float)) and not isinstance(period, bool) and period > 0):
+        raise ConfigError(f"ingest.log_period_s must be a positive number of seconds, got {period!r}")
     g = cfg["geofilter"]
     if g["yaw_rate_eps_rad_s"] is None:
-        g["yaw_rate_eps_rad_s"] = yaw_rate_eps(cfg["preset"])
-        g["yaw_rate_eps_source"] = "one yaw bin per image step (bin width / 0.5 s)"
+        step = image_step_s(period)
+        g["yaw_rate_eps_rad_s"] = yaw_rate_eps(cfg["preset"], step)
+        g["yaw_rate_eps_source"] = f"one yaw bin per image step (bin width / {step:g} s)"
     else:
         g["yaw_rate_eps_source"] = "config"
     _validate(cfg)
     return cfg
 
 
-def yaw_rate_eps(preset_name: str) -> float:
+def config_image_step_s(cfg: Mapping[str, Any]) -> float:
+    """The image step of a resolved config: IMAGE_EVERY (5) log periods."""
+    return image_step_s(float(cfg["ingest"]["log_period_s"]))
+
+
+def yaw_rate_eps(preset_name: str, step_s: float = image_step_s()) -> float:
     """Default 'near zero' yaw rate: a turn smaller than one yaw bin over one image step cannot
     show in the label at all, so such a frame is labelled as straight flight."""
-    return PRESETS[preset_name].yaw_bin_width() / IMAGE_STEP_S
+    return PRESETS[preset_name].yaw_bin_width() / step_s
 
 
 def _validate(cfg: Mapping[str, Any]) -> None:
@@ -105,8 +123,14 @@ def _validate(cfg: Mapping[str, Any]) -> None:
     region = cfg["geofilter"]["region"]
     if not (len(region) == 4 and 0 <= region[0] < region[1] <= 1 and 0 <= region[2] < region[3] <= 1):
         raise ConfigError(f"geofilter.region must be [y0, y1, x0, x1] fractions with y0 < y1 and x0 < x1, got {region!r}")
+    if cfg["geofilter"]["yaw_rate_source"] not in YAW_RATE_SOURCES:
+        raise ConfigError(f"geofilter.yaw_rate_source must be one of {list(YAW_RATE_SOURCES)}, "
+                          f"got {cfg['geofilter']['yaw_rate_source']!r}")
     if cfg["geofilter"]["yaw_rate_eps_rad_s"] < 0:
         raise ConfigError("geofilter.yaw_rate_eps_rad_s must be >= 0")
+    lic = cfg["dataset"]["license"]
+    if not (isinstance(lic, str) and _LICENSE.fullmatch(lic)):
+        raise ConfigError(f"dataset.license must be a licence id such as \"cc-by-4.0\" or \"apache-2.0\", got {lic!r}")
     if cfg["hints"]["bearing_noise_deg"] < 0:
         raise ConfigError("hints.bearing_noise_deg must be >= 0")
     n = cfg["shards"]["frames_per_shard"]

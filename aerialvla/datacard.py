@@ -21,12 +21,13 @@ import polars as pl
 from matplotlib.figure import Figure
 
 from aerialvla.actions import AXES, N_BINS, preset
+from aerialvla.config import config_image_step_s
+from aerialvla.geofilter import FilterParams
 from aerialvla.hints import HINTS
+from aerialvla.run_manifest import RunManifest
 from aerialvla.shard_schema import SHARD_SCHEMA
-from aerialvla.config import IMAGE_STEP_S
 from pipeline.atomic import write_bytes_atomic
 
-STAGE_ORDER = ("ingest", "mosaic", "hints", "geofilter", "binning", "shards")
 PLOT_DIR = "plots"
 # Hugging Face's size_categories buckets, by upper bound (exclusive).
 _SIZE_BUCKETS = (
@@ -48,7 +49,7 @@ _FIELD_NOTES = {
     "hint": "fuzzy directional hint (\"\" when the target is overhead)",
     "description": "object description",
     "bearing_deg": "target bearing in the body frame, degrees, positive right",
-    "action_dx": "forward displacement to the next image frame, m",
+    "action_dx": "forward displacement over one image step (heading frame), m",
     "action_dz": "vertical displacement, m (NED: positive down)",
     "action_dpsi": "yaw change, rad",
     "bin_dx": "bin 0..98", "bin_dz": "bin 0..98", "bin_dpsi": "bin 0..98",
@@ -66,7 +67,7 @@ _COLOURS = {"passed": "#2ca02c", "quarantined": "#7f7f7f", "evasion": "#ff7f0e",
 
 @dataclass(frozen=True)
 class _Run:
-    manifest: dict[str, Any]
+    manifest: RunManifest
     ledger: pl.DataFrame
     trajectories: pl.DataFrame
 
@@ -82,7 +83,7 @@ def write_data_card(run_dir: Path, card_dir: Path) -> Path:
     """Write card_dir/README.md and card_dir/plots/*.png for the run in run_dir; returns the README path."""
     run_dir, card_dir = Path(run_dir), Path(card_dir)
     run = _Run(
-        manifest=json.loads((run_dir / "manifest.json").read_text()),
+        manifest=RunManifest.load(run_dir),
         ledger=pl.read_parquet(run_dir / "ledger.parquet"),
         trajectories=pl.read_parquet(run_dir / "trajectories.parquet"),
     )
@@ -139,17 +140,18 @@ def _eps_justification(run: _Run) -> tuple[float, str]:
     """The effective epsilon and why: the config's own value, or the derived default. A resolved
     config fills a derived value in and says so in `yaw_rate_eps_source`."""
     m = run.manifest
-    cfg = m["config"]["geofilter"]
-    eps = float(m["geofilter"]["yaw_rate_eps_rad_s"])
-    if cfg.get("yaw_rate_eps_rad_s") is not None and cfg.get("yaw_rate_eps_source", "config") == "config":
-        return eps, f"set in the config (`geofilter.yaw_rate_eps_rad_s = {cfg['yaw_rate_eps_rad_s']}`)"
-    lo, hi = m["config"].get("binning", {}).get("dpsi") or preset(m["preset"]).dpsi
+    eps = m.geofilter.yaw_rate_eps_rad_s
+    if m.config["geofilter"].get("yaw_rate_eps_source") == "config":
+        return eps, f"set in the config (`geofilter.yaw_rate_eps_rad_s = {m.config['geofilter']['yaw_rate_eps_rad_s']}`)"
+    lo, hi = m.config.get("binning", {}).get("dpsi") or preset(m.preset).dpsi
     width = (hi - lo) / (N_BINS - 1)
+    step = config_image_step_s(m.config)
     return eps, (
         f'derived, "one yaw bin per image step": yaw bin width / image step = ({hi:.6f} - ({lo:.6f})) rad / '
-        f"{N_BINS - 1} / {IMAGE_STEP_S:g} s = {width:.6f} rad / {IMAGE_STEP_S:g} s = {width / IMAGE_STEP_S:.6f} rad/s "
-        f"(preset `{m['preset']}`). A straight segment whose yaw changes by less than one bin between two image "
-        "frames is below what the label can resolve, so such flight counts as straight"
+        f"{N_BINS - 1} / {step:g} s = {width:.6f} rad / {step:g} s = {width / step:.6f} rad/s "
+        f"(preset `{m.preset}`; image step = 5 log periods of {m.config['ingest']['log_period_s']:g} s). A label "
+        "whose yaw changes by less than one bin over its image step is below what the label can resolve, so "
+        "such flight counts as straight"
     )
 
 
@@ -157,43 +159,37 @@ def _hint_counts(run: _Run) -> tuple[list[str], dict[str, int], dict[str, int]]:
     """(hints in the paper's table order, then others sorted; manifest counts; kept-frame counts from the ledger)."""
     kept = run.ledger.filter((pl.col("status") == "kept") & pl.col("hint").is_not_null()).group_by("hint").len()
     kept_hints = {r["hint"]: int(r["len"]) for r in kept.iter_rows(named=True)}
-    after_hints = {h: int(n) for h, n in run.manifest["hints"].items()}
+    after_hints = dict(run.manifest.hints)
     seen = set(after_hints) | set(kept_hints)
     order = [h for h in HINTS if h in seen] + sorted(h for h in seen if h not in HINTS)
     return order, after_hints, kept_hints
 
 
-def _manifest_trajectories(m: Mapping[str, Any]) -> Any:
-    """The contract's totals.trajectories, or the ingest's {"found": ...} summary where a run records that."""
-    if "trajectories" in m["totals"]:
-        return m["totals"]["trajectories"]
-    return m.get("trajectories", {}).get("found")
-
-
 def _checks(run: _Run) -> list[tuple[str, str, str, bool]]:
     """(what, manifest value, ledger/recomputed value, agrees): the card says where the run's own records disagree."""
     m, led = run.manifest, run.ledger
-    totals, geo = m["totals"], _geofilter_numbers(run)
+    totals, geo = m.totals, _geofilter_numbers(run)
     status = {s: led.filter(pl.col("status") == s).height for s in ("kept", "dropped", "quarantined")}
     kept = led.filter(pl.col("status") == "kept")
     out: list[tuple[str, Any, Any]] = [
-        ("input frames", totals["frames_in"], led.height),
-        ("kept frames", totals["kept"], status["kept"]),
-        ("dropped frames", totals["dropped"], status["dropped"]),
-        ("quarantined frames", totals["quarantined"], status["quarantined"]),
-        ("trajectories", _manifest_trajectories(m), run.trajectories.height),
-        ("geofilter candidates", m["geofilter"]["candidates"], geo["candidates"]),
-        ("geofilter drops", m["geofilter"]["dropped"], geo["dropped"]),
-        ("geofilter evasions", m["geofilter"]["evasions"], geo["evasions"]),
-        ("geofilter drop % of input", f"{m['geofilter']['drop_percent_of_input']:.2f}", f"{geo['drop_percent']:.2f}"),
+        ("input frames", totals.received, led.height),
+        ("kept frames", totals.kept, status["kept"]),
+        ("dropped frames", totals.dropped, status["dropped"]),
+        ("quarantined frames", totals.quarantined, status["quarantined"]),
+        ("trajectories", m.trajectories.found, run.trajectories.height),
+        ("geofilter candidates", m.geofilter.candidates, geo["candidates"]),
+        ("geofilter drops", m.geofilter.dropped, geo["dropped"]),
+        ("geofilter evasions", m.geofilter.evasions, geo["evasions"]),
+        ("geofilter drop % of input", f"{m.geofilter.drop_percent_of_input:.2f}", f"{geo['drop_percent']:.2f}"),
+        ("LAND labels", m.land_count, led.filter(pl.col("terminal").fill_null(False) & (pl.col("status") == "kept")).height),
     ]
-    out += [(f"{ax} bin histogram total", sum(m["bins"][ax]), status["kept"]) for ax in AXES]
-    for fmt in sorted({s["format"] for s in m["shards"]}):
-        rows = sum(s["rows"] for s in m["shards"] if s["format"] == fmt)
+    out += [(f"{ax} bin histogram total", sum(m.bins[ax]), status["kept"]) for ax in AXES]
+    for fmt in sorted({s.format for s in m.shards}):
+        rows = sum(s.rows for s in m.shard_records(fmt))
         out.append((f"{fmt} shard rows", rows, status["kept"]))
     per_shard = {r["shard"]: int(r["len"]) for r in kept.group_by("shard").len().iter_rows(named=True)}
-    for s in sorted((s for s in m["shards"] if s["format"] == "parquet"), key=lambda s: s["path"]):
-        out.append((f"rows of `{s['path']}`", s["rows"], per_shard.get(s["path"], 0)))
+    for s in m.shard_records("parquet"):
+        out.append((f"rows of `{s.path}`", s.rows, per_shard.get(s.path, 0)))
     return [(what, str(a), str(b), str(a) == str(b)) for what, a, b in out]
 
 
@@ -219,16 +215,16 @@ def _yaml_list(key: str, values: Sequence[str], indent: str = "") -> list[str]:
 
 def _front_matter(run: _Run) -> str:
     m = run.manifest
-    ds = m["dataset"]
+    ds = m.dataset
     lines = [
         "---",
-        f"license: {json.dumps(ds.get('license', 'unknown'))}",
+        f"license: {json.dumps(ds.license)}",
         f"pretty_name: {json.dumps(_title(m))}",
-        *_yaml_list("source_datasets", [ds["name"]]),
+        *_yaml_list("source_datasets", [ds.name]),
         *_yaml_list("task_categories", ["robotics"]),
         *_yaml_list("tags", ["aerialvla", "uav", "drone", "vision-language-navigation", "vla", "airsim",
-                             f"preset-{m['preset']}"]),
-        *_yaml_list("size_categories", [size_category(int(m["totals"]["kept"]))]),
+                             f"preset-{m.preset}"]),
+        *_yaml_list("size_categories", [size_category(m.totals.kept)]),
         "configs:",
         "- config_name: \"default\"",
         "  data_files:",
@@ -240,33 +236,33 @@ def _front_matter(run: _Run) -> str:
     return "\n".join(lines)
 
 
-def _title(m: Mapping[str, Any]) -> str:
-    return f"{m['dataset']['name']} curated for AerialVLA (preset {m['preset']})"
+def _title(m: RunManifest) -> str:
+    return f"{m.dataset.name} curated for AerialVLA (preset {m.preset})"
 
 
-def _splits(m: Mapping[str, Any]) -> list[str]:
+def _splits(m: RunManifest) -> list[str]:
     """Splits holding parquet shards, in the manifest's own split order (then any others, sorted)."""
-    with_shards = {s["split"] for s in m["shards"] if s["format"] == "parquet"}
-    ordered = [s for s in m["splits"] if s in with_shards]
+    with_shards = {s.split for s in m.shard_records("parquet")}
+    ordered = [s for s in m.splits if s in with_shards]
     return ordered + sorted(with_shards - set(ordered))
 
 
-def _shard_paths(m: Mapping[str, Any], split: str, fmt: str) -> list[str]:
-    return sorted(s["path"] for s in m["shards"] if s["split"] == split and s["format"] == fmt)
+def _shard_paths(m: RunManifest, split: str, fmt: str) -> list[str]:
+    return [s.path for s in m.shard_records(fmt, split)]
 
 
 def _render_card(run: _Run) -> str:
     """The README.md text (front matter + sections); pure function of the run's three files."""
     m = run.manifest
-    totals, geo = m["totals"], _geofilter_numbers(run)
+    totals, geo = m.totals, _geofilter_numbers(run)
     contributing = _contributing(run)
-    kept = int(totals["kept"])
-    ds = m["dataset"]
-    size = int(m["config"]["mosaic"]["size"])
+    kept = totals.kept
+    ds = m.dataset
+    size = int(m.config["mosaic"]["size"])
     parts = [_front_matter(run), f"# {_title(m)}", (
-        f"{kept} training frames from {contributing.height} trajectories of `{ds['name']}`, curated by "
-        f"{m['toolkit']['name']} {m['toolkit']['version']} (code `{m['toolkit']['code_version']}`, config hash "
-        f"`{m['config_hash']}`). Each frame pairs a {size}x{size} front-over-down mosaic and a prompt (fuzzy directional "
+        f"{kept} training frames from {contributing.height} trajectories of `{ds.name}`, curated by "
+        f"{m.toolkit_name} {m.toolkit_version} (code `{m.code_fingerprint}`, config hash "
+        f"`{m.config_hash}`). Each frame pairs a {size}x{size} front-over-down mosaic and a prompt (fuzzy directional "
         "hint + object description) with the expert's next action as three 2-digit bins (plus LAND on terminal "
         "frames). This card is generated from the run folder; do not edit it by hand."
     )]
@@ -277,17 +273,17 @@ def _render_card(run: _Run) -> str:
         "and land. The source demonstrations are human-piloted (or simulator-recorded) flights in the TravelUAV "
         "layout; this derivative turns them into per-frame (image, prompt, action) samples, and removes frames "
         "whose expert action contradicts the hint (the geometry-consistent filter) so the model does not learn "
-        f"to ignore it. Preset `{m['preset']}` selects between the paper's specification (`paper`) and the "
+        f"to ignore it. Preset `{m.preset}` selects between the paper's specification (`paper`) and the "
         "released code's behaviour (`aerovla`) where the two differ."
     ))
 
     parts.append("## Composition\n\n" + _composition(run, contributing))
 
     parts.append("## Collection process\n\n" + (
-        f"The source is `{ds['name']}` read from `{ds['source']}` (TravelUAV layout: per trajectory a 10 Hz log "
+        f"The source is `{ds.name}` read from `{ds.source}` (TravelUAV layout: per trajectory a 10 Hz log "
         "of NED poses, RGB and uint8 depth images of five cameras every 5th log tick (0.5 s), the target's "
         "position in `mark.json` and free-text descriptions in `object_description.json`). Nothing was "
-        f"recollected: {totals['frames_in']} input image frames of {run.trajectories.height} trajectories "
+        f"recollected: {totals.received} input image frames of {run.trajectories.height} trajectories "
         "were read as they are on disk."
     ))
 
@@ -295,12 +291,12 @@ def _render_card(run: _Run) -> str:
         "Stages, in order: `ingest` (validate the layout, join logs to image frames, poses, yaw rate, target, "
         f"description, split, easy/hard), `mosaic` (front over down, {size}x{size} JPEG, seam at row {size // 2}), "
         "`hints` "
-        "(bearing of the target in the body frame -> fuzzy hint), `geofilter` (lateral bearing + straight flight: "
-        "the side camera's depth decides drop or keep), `binning` (body-frame (dx, dz, dpsi) to the next frame -> "
-        f"{N_BINS} bins -> text), `shards` (Parquet + MCAP). Every input frame has one row in `ledger.parquet` "
+        "(bearing of the target in the body frame -> fuzzy hint), `geofilter` (lateral bearing + a straight-flight "
+        "label: the side camera's depth decides drop or keep), `binning` (heading-frame (dx, dz, dpsi) over one "
+        f"image step -> {N_BINS} bins -> text), `shards` (Parquet + MCAP). Every input frame has one row in `ledger.parquet` "
         "with its fate (kept, dropped with the reason and the measured values, quarantined with the input "
         "error). The raw source data is not modified and not redistributed here; the toolkit that produced "
-        f"this card ({m['toolkit']['name']} {m['toolkit']['version']}) regenerates it from the source. "
+        f"this card ({m.toolkit_name} {m.toolkit_version}) regenerates it from the source. "
         "Details and counts: see Curation below."
     ))
 
@@ -318,12 +314,12 @@ def _render_card(run: _Run) -> str:
         "pyarrow through the `configs` above) and MCAP shards with the same frames in the same order "
         "(`/camera/mosaic` foxglove.CompressedImage, `/uav/pose` foxglove.PoseInFrame, `/labels` JSON), "
         "listed with sha256 under Shards. Paths are relative to the dataset root. License: "
-        f"`{ds.get('license', 'unknown')}`; the source dataset's terms apply to this derivative."
+        f"`{ds.license}`; the source dataset's terms apply to this derivative."
     ))
 
     parts.append("## Maintenance\n\n" + (
-        f"Regenerate with `aerialvla-data curate --preset {m['preset']}` from the same source: with the same "
-        f"code version (`{m['toolkit']['code_version']}`) and config (hash `{m['config_hash']}`) the shards, the "
+        f"Regenerate with `aerialvla-data curate --preset {m.preset}` from the same source: with the same "
+        f"code (fingerprint `{m.code_fingerprint}`) and config (hash `{m.config_hash}`) the shards, the "
         "ledger and this card are reproduced byte for byte (the sha256 below let a user check). Errors in the "
         "source are recorded as quarantined frames in the ledger rather than silently skipped."
     ))
@@ -369,14 +365,11 @@ def _composition(run: _Run, contributing: pl.DataFrame) -> str:
     return "\n\n".join(text)
 
 
-def _stage_rows(m: Mapping[str, Any]) -> list[tuple[Any, ...]]:
-    order = m.get("stage_order", STAGE_ORDER)
-    stages = [s for s in order if s in m["stages"]] + sorted(s for s in m["stages"] if s not in order)
+def _stage_rows(m: RunManifest) -> list[tuple[Any, ...]]:
     rows = []
-    for s in stages:
-        c = m["stages"][s]["counts"]
-        dropped, quarantined = c.get("dropped", {}), c.get("quarantined", {})
-        rows.append((s, c["in"], c["kept"], _by_reason(dropped), _by_reason(quarantined)))
+    for s in m.stage_order:
+        c = m.stages[s].counts
+        rows.append((s, c.received, c.kept, _by_reason(c.dropped), _by_reason(c.quarantined)))
     return rows
 
 
@@ -387,21 +380,24 @@ def _by_reason(d: Mapping[str, int]) -> str:
 
 def _curation(run: _Run, geo: Mapping[str, Any]) -> str:
     m = run.manifest
-    totals = m["totals"]
-    kept = int(totals["kept"])
-    gcfg = m["config"]["geofilter"]
-    eff = m["geofilter"]
+    totals = m.totals
+    kept = totals.kept
+    params = FilterParams.from_config(m.config["geofilter"])
     eps, why = _eps_justification(run)
     out = ["## Curation"]
 
-    src = [(k, f"`{v}`") for k, v in sorted(m["dataset"].items())]
+    ds = m.dataset
+    src = [(k, f"`{v}`") for k, v in (("license", ds.license), ("name", ds.name), ("source", ds.source),
+                                      ("spawn_areas", ds.spawn_areas), ("splits", ds.splits))]
     out += ["### Sources", _table(("field", "value"), src)]
     out += ["### Toolkit and config", _table(("field", "value"), [
-        ("toolkit", f"{m['toolkit']['name']} {m['toolkit']['version']}"),
-        ("code version", f"`{m['toolkit']['code_version']}`"),
-        ("preset", f"`{m['preset']}`"),
-        ("config hash", f"`{m['config_hash']}`"),
-    ]), "Full config:", "```json\n" + json.dumps(m["config"], indent=2, sort_keys=True) + "\n```"]
+        ("toolkit", f"{m.toolkit_name} {m.toolkit_version}"),
+        ("code fingerprint", f"`{m.code_fingerprint}`"),
+        ("preset", f"`{m.preset}`"),
+        ("config hash", f"`{m.config_hash}`"),
+    ]), "Per-stage code fingerprints (a stage re-runs when the code it imports changes):",
+        _table(("stage", "code fingerprint"), [(s, f"`{m.stages[s].code_fingerprint}`") for s in m.stage_order]),
+        "Full config:", "```json\n" + json.dumps(m.config, indent=2, sort_keys=True) + "\n```"]
 
     out += ["### Per-stage counts",
             _table(("stage", "in", "kept", "dropped (by reason)", "quarantined (by reason)"), _stage_rows(m)),
@@ -409,19 +405,27 @@ def _curation(run: _Run, geo: Mapping[str, Any]) -> str:
 
     fates = _fate_table(run.ledger)
     out += ["### Drop and quarantine reasons (ledger)",
-            f"Of {totals['frames_in']} input frames: {totals['kept']} kept, {totals['dropped']} dropped, "
-            f"{totals['quarantined']} quarantined.",
+            f"Of {totals.received} input frames: {totals.kept} kept, {totals.dropped} dropped, "
+            f"{totals.quarantined} quarantined.",
             _table(("status", "stage", "reason", "frames", "% of input"),
                    [(s, st, r, n, _pct(n, run.ledger.height)) for s, st, r, n in fates]) if fates
             else "No frame was dropped or quarantined."]
 
-    region = eff.get("region", gcfg.get("region"))
+    step = config_image_step_s(m.config)
+    rate_rule = (f"the label's own turn: the step yaw rate = the yaw change from the frame to the pose one image step "
+                 f"later (the action's dpsi) / {step:g} s (`geofilter.yaw_rate_source = \"step\"`)"
+                 if params.yaw_rate_source == "step" else
+                 "the IMU's instantaneous yaw rate at the frame (`geofilter.yaw_rate_source = \"imu\"`; the default "
+                 "decides on the label's own turn instead)")
     out += ["### Geometry-consistent filter", (
-        f"Candidates: |bearing| > {gcfg['bearing_threshold_deg']:g} deg and |yaw rate| <= eps = {eps:.6f} rad/s. "
-        f"For a candidate, the side camera on the target's side (left or right) is read over the region "
-        f"{region} (fractions y0, y1, x0, x1 of the image); min depth > {eff['depth_threshold_m']:g} m means the "
-        "lateral space is clear and straight flight contradicts the hint: DROP (`lateral_clear`); otherwise an "
-        "obstacle justifies flying straight: KEEP as an evasion."
+        f"Candidates: |bearing| > {params.bearing_threshold_deg:g} deg and a straight-flight label, |yaw rate| <= "
+        f"eps = {eps:.6f} rad/s, where the yaw rate is {rate_rule}. Terminal frames (LAND labels) are never "
+        "candidates. The ledger holds both rates of every frame (`yaw_rate_step`, `yaw_rate_imu`) and the one "
+        f"that decided (`yaw_rate`). For a candidate, the side camera on the target's side (left or right) is read "
+        f"over the region {list(params.region)} (fractions y0, y1, x0, x1 of the image); min depth > "
+        f"{params.depth_threshold_m:g} m means the lateral space is clear and straight flight contradicts the hint: "
+        "DROP (`lateral_clear`); otherwise an obstacle justifies flying straight: KEEP as an evasion. Each frame's "
+        "`explanation` column in the ledger gives the rule applied to its values."
     ), _table(("quantity", "frames", "share"), [
         ("candidates", geo["candidates"], f"{_pct(geo['candidates'], geo['in'])} of input"),
         ("dropped (lateral_clear)", geo["dropped"], f"{geo['drop_percent']:.2f}% of input"),
@@ -444,9 +448,9 @@ def _curation(run: _Run, geo: Mapping[str, Any]) -> str:
 
     bin_rows = []
     for ax in AXES:
-        counts = np.asarray(m["bins"][ax], dtype=np.int64)
+        counts = np.asarray(m.bins[ax], dtype=np.int64)
         used = np.flatnonzero(counts)
-        clips = m["clips"][ax]
+        clips = m.clips[ax]
         bin_rows.append((ax, int(counts.sum()), len(used), int(used.min()) if used.size else "",
                          int(used.max()) if used.size else "", int(np.argmax(counts)) if used.size else "",
                          clips["low"], clips["high"]))
@@ -454,7 +458,8 @@ def _curation(run: _Run, geo: Mapping[str, Any]) -> str:
             f"{N_BINS} levels per axis; clipped values are counted before binning to the range's end.",
             _table(("axis", "frames", "bins used", "min bin", "max bin", "mode bin", "clipped low", "clipped high"),
                    bin_rows),
-            f"LAND frames: {m['land_frames']} ({_pct(int(m['land_frames']), kept)} of kept).",
+            f"LAND labels: {m.land_count} ({_pct(m.land_count, kept)} of kept; the last "
+            f"{m.config['binning']['land_frames']} pose-valid frame(s) of each trajectory, preset `{m.preset}`).",
             "![per-axis bin histograms](plots/bins.png)"]
 
     out += ["### Coordinate conventions", "\n".join([
@@ -462,15 +467,19 @@ def _curation(run: _Run, geo: Mapping[str, Any]) -> str:
         "- Body: x forward, y right, z down. Bearing = atan2(y_body, x_body) in degrees, positive right.",
         "- Orientation quaternions in (x, y, z, w) order; yaw = rotation about +z (down), radians, "
         "positive turns right.",
-        "- Actions: dx forward m, dz vertical m (positive down), dpsi yaw change rad, between consecutive image "
-        "frames (0.5 s), in the heading frame of the earlier frame.",
+        f"- Actions: dx forward m, dz vertical m (positive down), dpsi yaw change rad, over one image step "
+        f"({step:g} s, 5 log ticks) from the frame, in the heading (yaw-only) frame of the frame: x forward level, "
+        "y right level, z down. The paper says \"body frame\"; roll and pitch are left out on purpose, since a "
+        "multirotor tilts to accelerate and in the tilted frame forward motion would leak into dz. A frame "
+        "without a pose one step later is dropped (`next_frame_gap`), so no action spans two steps.",
         "- Depth (source PNGs): uint8, metres = value * 100 / 255 (0.392 m per count, clipped at 100 m; "
         "20 m is count 51).",
-        "- Time: log tick every 0.1 s; image frames every 5th tick; `timestamp_s` = tick * 0.1.",
+        f"- Time: log tick every {m.config['ingest']['log_period_s']:g} s; image frames every 5th tick; "
+        f"`timestamp_s` = tick * {m.config['ingest']['log_period_s']:g}.",
     ])]
 
-    shard_rows = [(f"`{s['path']}`", s["format"], s["split"], s["rows"], s["bytes"], f"`{s['sha256']}`")
-                  for s in sorted(m["shards"], key=lambda s: s["path"])]
+    shard_rows = [(f"`{s.path}`", s.format, s.split, s.rows, s.bytes, f"`{s.sha256}`")
+                  for s in sorted(m.shards, key=lambda s: s.path)]
     out += ["### Shards", _table(("path", "format", "split", "rows", "bytes", "sha256"), shard_rows)]
 
     out += ["### Consistency checks (manifest vs ledger)",
@@ -530,10 +539,10 @@ def _plot_bins(run: _Run) -> Figure:
     fig = _figure(10, 3.2)
     axes = fig.subplots(1, len(AXES))
     for ax, name in zip(axes, AXES):
-        counts = np.asarray(run.manifest["bins"][name], dtype=np.int64)
+        counts = np.asarray(run.manifest.bins[name], dtype=np.int64)
         ax.bar(np.arange(N_BINS), counts, width=1.0, color="#1f77b4")
         ax.set_xlim(-0.5, N_BINS - 0.5)
-        clips = run.manifest["clips"][name]
+        clips = run.manifest.clips[name]
         ax.set_title(f"{name} (clipped low {clips['low']}, high {clips['high']})", fontsize=9)
         ax.set_xlabel("bin")
     axes[0].set_ylabel("frames")
@@ -561,7 +570,8 @@ def _plot_geofilter(run: _Run) -> Figure:
         pl.col("yaw_rate").abs().alias("abs_yaw_rate"),
     )
     eps, _ = _eps_justification(run)
-    thr = float(run.manifest["config"]["geofilter"]["bearing_threshold_deg"])
+    params = FilterParams.from_config(run.manifest.config["geofilter"])
+    thr = params.bearing_threshold_deg
     fig = _figure(7, 5)
     ax = fig.add_subplot()
     labels = {"passed": "not a candidate", "quarantined": "quarantined (no usable depth)",
@@ -588,7 +598,7 @@ def _plot_geofilter(run: _Run) -> Figure:
     ax.set_xlim(0, 180)
     ax.set_xticks(range(0, 181, 30))
     ax.set_xlabel("|bearing| (deg)")
-    ax.set_ylabel("|yaw rate| (rad/s)")
+    ax.set_ylabel(f"|{params.rate_name}| (rad/s)")
     ax.set_title("Geometry-consistent filter decisions")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=8, frameon=False)
     return fig

@@ -10,8 +10,20 @@ class LayoutError(AerialVLAError, ValueError):
     """A file or folder does not follow the TravelUAV layout (missing, unparsable, wrong shape)."""
 
 
+class FrameInputError(LayoutError):
+    """One frame's input file cannot be used; `reason` is the ledger's reason code, `detail` names the file."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason, self.detail = reason, detail
+
+
 class ConfigError(AerialVLAError, ValueError):
     """A curation config value is unknown or out of range."""
+
+
+class ManifestError(AerialVLAError, ValueError):
+    """A run folder's manifest is missing, unparsable, incomplete or of another schema version."""
 
 
 class ShardFormatError(AerialVLAError, ValueError):

@@ -1,8 +1,10 @@
 """NED geometry and quaternions: the single source of every frame convention in the project.
 
 World frame: AirSim NED (x north, y east, z down; 30 m altitude is z = -30). Body frame: x forward,
-y right, z down. Quaternions are numpy arrays in (x, y, z, w) order, as TravelUAV logs store them.
-Yaw is the rotation about +z (down): positive turns right, clockwise seen from above.
+y right, z down, rotated by the full attitude (roll, pitch, yaw). Heading frame: the body frame
+without roll and pitch (x forward level, y right level, z down along the world's z), i.e. the world
+frame rotated by yaw alone. Quaternions are numpy arrays in (x, y, z, w) order, as TravelUAV logs
+store them. Yaw is the rotation about +z (down): positive turns right, clockwise seen from above.
 """
 
 from __future__ import annotations
@@ -101,8 +103,8 @@ def world_to_body(q: ArrayLike, v: ArrayLike) -> Vec:
     return np.asarray(v, dtype=np.float64) @ quat_to_matrix(q)
 
 
-def heading_to_body(yaw: float, v: ArrayLike) -> Vec:
-    """World vector(s) into the yaw-only (heading) frame: x forward level, y right level, z down."""
+def world_to_heading(yaw: float, v: ArrayLike) -> Vec:
+    """World vector(s) into the heading (yaw-only) frame of yaw: x forward level, y right level, z down."""
     c, s = math.cos(yaw), math.sin(yaw)
     v = np.asarray(v, dtype=np.float64)
     x = c * v[..., 0] + s * v[..., 1]

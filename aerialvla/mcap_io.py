@@ -1,12 +1,14 @@
 """MCAP shards: the frames of a Parquet shard, in the same order, as a log Foxglove and Rerun open.
 
-Layout (run_contract.md): trajectories follow one another on the shard's time axis, a 1 s gap between
-them; each kept frame is three messages with the same log_time: the mosaic (foxglove.CompressedImage),
-the pose (foxglove.PoseInFrame), both protobuf, and the labels (JSON with a jsonschema schema).
-publish_time is the frame's time since its trajectory start; the protobuf header timestamps carry the
-log_time, so a viewer ordering by header stamps sees the same order as the log. The message sequence
-number is the row index in the shard.
-Nothing here reads the clock or draws random ids, so identical rows give identical bytes.
+Layout (shard schema version 2): trajectories follow one another on the shard's time axis, a 1 s
+gap between them; each kept frame is three messages with the same time: the mosaic
+(foxglove.CompressedImage), the pose (foxglove.PoseInFrame), both protobuf, and the labels (JSON
+with a jsonschema schema). log_time and publish_time are both that shard time, so both increase
+across the whole shard (`rerun mcap check` finds nothing to report); the frame's time within its
+trajectory is the labels' `timestamp_s`. The protobuf header timestamps carry the same shard time.
+One metadata record per trajectory, named `trajectory/<traj_id>`, gives its start on the shard
+timeline and its frame count. The message sequence number is the row index in the shard. Nothing
+here reads the clock or draws random ids, so identical rows give identical bytes.
 """
 
 from __future__ import annotations
@@ -44,11 +46,12 @@ LABELS_TOPIC = "/labels"
 LABELS_SCHEMA_NAME = "aerialvla.FrameLabels"
 CHUNK_SIZE = 1024 * 1024
 TRAJECTORY_GAP_NS = 1_000_000_000
+TRAJECTORY_RECORD = "trajectory/"  # + traj_id: one metadata record per trajectory
 LIBRARY = f"aerialvla-data/{__version__} {LIBRARY_IDENTIFIER}"
 
 # Parquet shard columns that make up the /labels message (labels_from_row reads exactly these).
 LABEL_COLUMNS = (
-    "traj_id", "frame", "frame_index", "prompt", "hint", "description", "bearing_deg",
+    "traj_id", "frame", "frame_index", "timestamp_s", "prompt", "hint", "description", "bearing_deg",
     "action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi",
     "action_text", "land", "evasion", "split", "difficulty",
 )
@@ -58,12 +61,14 @@ _INTEGER_TRIPLE = {"type": "array", "items": {"type": "integer"}, "minItems": 3,
 LABELS_JSON_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": LABELS_SCHEMA_NAME,
-    "description": "AerialVLA labels of one mosaic frame; action = (dx m, dz m NED down, dpsi rad) in the body frame.",
+    "description": "AerialVLA labels of one mosaic frame; action = (dx m, dz m NED down, dpsi rad) to the next image "
+                   "frame, in the heading (yaw-only) frame.",
     "type": "object",
     "properties": {
         "traj_id": {"type": "string", "description": "<Map>/<uuid>"},
         "frame": {"type": "integer", "description": "log tick"},
         "frame_index": {"type": "integer", "description": "0-based index among the trajectory's image frames"},
+        "timestamp_s": {"type": "number", "description": "the frame's time in its trajectory (log tick * log period)"},
         "prompt": {"type": "string"},
         "hint": {"type": "string"},
         "description": {"type": "string"},
@@ -77,7 +82,7 @@ LABELS_JSON_SCHEMA: dict[str, Any] = {
         "difficulty": {"type": "string", "enum": ["easy", "hard"]},
     },
     "required": [
-        "traj_id", "frame", "frame_index", "prompt", "hint", "description", "bearing_deg",
+        "traj_id", "frame", "frame_index", "timestamp_s", "prompt", "hint", "description", "bearing_deg",
         "action", "bins", "action_text", "land", "evasion", "split", "difficulty",
     ],
     "additionalProperties": False,
@@ -93,6 +98,7 @@ def labels_from_row(row: Mapping[str, Any]) -> dict[str, Any]:
         "traj_id": str(row["traj_id"]),
         "frame": int(row["frame"]),
         "frame_index": int(row["frame_index"]),
+        "timestamp_s": float(row["timestamp_s"]),
         "prompt": str(row["prompt"]),
         "hint": str(row["hint"]),
         "description": str(row["description"]),
@@ -142,7 +148,7 @@ class McapShardWriter:
         self._traj: str | None = None
         self._traj_start_ns = 0
         self._traj_frames = 0
-        self._last_publish_ns = -1
+        self._last_traj_ns = -1
         self._next_start_ns = 0
         self._finished: set[str] = set()
         self._closed = False
@@ -159,11 +165,11 @@ class McapShardWriter:
         if self._closed:
             raise ShardFormatError("write_row on a closed McapShardWriter")
         traj = str(row["traj_id"])
-        publish_ns = _seconds_to_ns(row["timestamp_s"])
+        traj_ns = _seconds_to_ns(row["timestamp_s"])
         new_traj = traj != self._traj
         if new_traj and traj in self._finished:
             raise ShardFormatError(f"trajectory {traj} appears twice in the shard, not contiguously")
-        if publish_ns < 0 or (not new_traj and publish_ns <= self._last_publish_ns):
+        if traj_ns < 0 or (not new_traj and traj_ns <= self._last_traj_ns):
             raise ShardFormatError(
                 f"{traj} frame {row['frame']}: timestamp_s {row['timestamp_s']} is negative or not after the previous frame's"
             )
@@ -178,7 +184,7 @@ class McapShardWriter:
         if new_traj:
             self._end_trajectory()
             self._traj, self._traj_start_ns, self._traj_frames = traj, self._next_start_ns, 0
-        log_ns = self._traj_start_ns + publish_ns
+        log_ns = self._traj_start_ns + traj_ns
         stamp = Timestamp(seconds=log_ns // 1_000_000_000, nanos=log_ns % 1_000_000_000)
         image_msg = CompressedImage(timestamp=stamp, frame_id="base_link", data=image, format="jpeg")
         pose_msg = PoseInFrame(
@@ -187,31 +193,30 @@ class McapShardWriter:
             pose=Pose(position=Vector3(x=px, y=py, z=pz), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw)),
         )
         add = self._writer.add_message
-        add(self._image_channel, log_ns, image_msg.SerializeToString(), publish_ns, self._rows)
-        add(self._pose_channel, log_ns, pose_msg.SerializeToString(), publish_ns, self._rows)
-        add(self._labels_channel, log_ns, labels, publish_ns, self._rows)
+        add(self._image_channel, log_ns, image_msg.SerializeToString(), log_ns, self._rows)
+        add(self._pose_channel, log_ns, pose_msg.SerializeToString(), log_ns, self._rows)
+        add(self._labels_channel, log_ns, labels, log_ns, self._rows)
         self._rows += 1
         self._traj_frames += 1
-        self._last_publish_ns = publish_ns
+        self._last_traj_ns = traj_ns
         self._next_start_ns = log_ns + TRAJECTORY_GAP_NS
 
     def _end_trajectory(self) -> None:
         if self._traj is None:
             return
         self._writer.add_metadata(
-            "trajectory",
+            TRAJECTORY_RECORD + self._traj,
             {"traj_id": self._traj, "start_log_time_ns": str(self._traj_start_ns), "frames": str(self._traj_frames)},
         )
         self._finished.add(self._traj)
 
     def close(self) -> None:
-        """Write the last trajectory's metadata, the summary and the footer; fsync so the caller's rename is durable."""
+        """Write the last trajectory's metadata, the summary and the footer (the caller's atomic
+        write makes the file durable before renaming it)."""
         if self._closed:
             return
         self._end_trajectory()
         self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
         self._file.close()
         self._closed = True
 

@@ -1,10 +1,11 @@
 """Per-trajectory rules the curation and the closed loop share: the target (snapped to the
 spawn-area table as the benchmark's evaluation does), the seeded description, the ground-truth
-path length and the easy/hard rule."""
+path length and the easy/hard rule, and the instantaneous yaw-rate estimate."""
 
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -40,3 +41,26 @@ def path_length(positions: ArrayLike) -> float:
 def difficulty(gt_path_length_m: float, easy_max_m: float = EASY_MAX_PATH_M) -> str:
     """'easy' when the full ground-truth length is <= easy_max_m (not L - 20), else 'hard'."""
     return "easy" if gt_path_length_m <= easy_max_m else "hard"
+
+
+def instantaneous_yaw_rates(ticks: Sequence[int], yaws: Sequence[float], imu_rates: Sequence[float | None],
+                            log_period_s: float) -> list[tuple[float, str]]:
+    """(rate rad/s, source) at each log sample, in order: the IMU's angular velocity z where the
+    sample has a finite one ("imu"), else the central difference of the neighbouring samples'
+    yaws over their tick gap ("orientation"; one-sided at the ends), 0 for a lone sample ("none").
+    This is the filter's optional `imu` rate; the default decides on the label's own turn
+    (`aerialvla.actions.step_yaw_rate`)."""
+    from aerialvla.geometry import wrap_angle
+
+    out: list[tuple[float, str]] = []
+    n = len(ticks)
+    for i, w in enumerate(imu_rates):
+        if w is not None and math.isfinite(w):
+            out.append((float(w), "imu"))
+            continue
+        a, b = max(i - 1, 0), min(i + 1, n - 1)
+        if a == b:
+            out.append((0.0, "none"))
+        else:
+            out.append((float(wrap_angle(yaws[b] - yaws[a])) / ((ticks[b] - ticks[a]) * log_period_s), "orientation"))
+    return out

@@ -7,7 +7,8 @@
     split files: trainset.json, seen_valset.json, unseen_valset.json
 
 Readers are tolerant where the reference marks a fact unverified (only state.position and
-state.orientation are relied on), and never follow a path out of the source root.
+state.orientation are relied on), and never follow a path out of the source root. Hot paths (one
+call per log tick or image) take and give plain `str` paths: pathlib costs more than the read.
 """
 
 from __future__ import annotations
@@ -20,12 +21,15 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
+import orjson
+import pyspng
 
-from aerialvla.errors import LayoutError
+from aerialvla.errors import FrameInputError, LayoutError
+from pipeline.atomic import write_bytes_atomic
 
 CAMERAS = ("frontcamera", "leftcamera", "rightcamera", "rearcamera", "downcamera")
 DEPTH_SUFFIX = "_depth"
@@ -34,7 +38,7 @@ MARK_FILE = "mark.json"
 DESCRIPTION_FILE = "object_description.json"
 SPAWN_AREA_FILE = "map_spawnarea_info.json"
 LOG_PERIOD_S = 0.1  # implied by the dataset's folder name "replay_data_log0.1_image0.5" (unverified)
-IMAGE_EVERY = 5
+IMAGE_EVERY = 5  # an image frame every 5th log tick: one action step is one image step
 DEPTH_MAX_M = 100.0
 
 # split name -> file name; the last two are this toolkit's refinements of the benchmark's mixed
@@ -50,6 +54,11 @@ SPLIT_FILES: dict[str, str] = {
 
 def depth_dir(camera: str) -> str:
     return camera + DEPTH_SUFFIX
+
+
+def image_step_s(log_period_s: float = LOG_PERIOD_S) -> float:
+    """Seconds between two image frames (and the span of one action): IMAGE_EVERY log periods."""
+    return IMAGE_EVERY * log_period_s
 
 
 # ---------------------------------------------------------------- depth encoding
@@ -117,10 +126,8 @@ def make_log_record(
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    # No fsync: a recording is written into a temporary folder renamed whole when complete.
+    write_bytes_atomic(path, data, durable=False)
 
 
 def _json_bytes(obj: Any) -> bytes:
@@ -210,13 +217,15 @@ def is_inside(root: Path, path: Path) -> bool:
     return True
 
 
-def leaves_root(root: Path, path: Path) -> bool:
+def leaves_root(root: Path | str, path: Path | str, *, is_link: bool | None = None) -> bool:
     """True when a symlink (the file itself, or one on its folder's way) takes `path` out of `root`.
 
     A plain entry in a folder that stays inside stays inside too, so only symlinks and each
-    folder once pay for resolving the path (resolving every file costs more than reading it)."""
-    if os.path.islink(path) or _folder_leaves(str(root), str(path.parent)):
-        return not is_inside(root, path)
+    folder once pay for resolving the path (resolving every file costs more than reading it).
+    `is_link`: whether `path` itself is a symlink, when the caller's directory scan knows."""
+    link = os.path.islink(path) if is_link is None else is_link
+    if link or _folder_leaves(str(root), os.path.dirname(path)):
+        return not is_inside(Path(root), Path(path))
     return False
 
 
@@ -250,21 +259,45 @@ def tick_of(name: str) -> int | None:
 
 def list_ticks(folder: Path, suffix: str) -> dict[int, list[Path]]:
     """tick -> files in `folder` with that tick (more than one means a duplicate: '5.png' and '000005.png')."""
-    out: dict[int, list[Path]] = {}
-    if not folder.is_dir():
+    return {tick: [Path(f.path) for f in files] for tick, files in scan_ticks(str(folder), suffix).items()}
+
+
+@dataclass(frozen=True)
+class TickFile:
+    path: str
+    name: str
+    is_link: bool
+
+
+def scan_ticks(folder: str, suffix: str) -> dict[int, list[TickFile]]:
+    """`list_ticks` for hot paths: str paths, and whether each entry is a symlink (from the
+    directory scan itself, no extra system call); empty when the folder does not exist."""
+    out: dict[int, list[TickFile]] = {}
+    try:
+        it = os.scandir(folder)
+    except (FileNotFoundError, NotADirectoryError):
         return out
-    with os.scandir(folder) as it:
+    with it:
         for entry in it:
             if entry.name.endswith(suffix):
                 tick = tick_of(entry.name)
                 if tick is not None:
-                    out.setdefault(tick, []).append(Path(entry.path))
+                    out.setdefault(tick, []).append(TickFile(entry.path, entry.name, entry.is_symlink()))
     return out
 
 
-def read_json(path: Path) -> Any:
+def read_json(path: Path | str) -> Any:
+    """Parsed JSON; json.JSONDecodeError when the file is not valid UTF-8 JSON.
+
+    orjson parses log records several times faster than json, but rejects the NaN / Infinity that
+    Python's json writes for non-finite floats (a log may hold them in an optional field); such a
+    file is parsed again by json, which reads them."""
     with open(path, "rb") as f:
-        return json.loads(f.read())
+        data = f.read()
+    try:
+        return orjson.loads(data)
+    except orjson.JSONDecodeError:
+        return json.loads(data)
 
 
 @dataclass(frozen=True)
@@ -431,13 +464,70 @@ def read_png_header(path: Path) -> PngHeader:
     return PngHeader(width, height, _PNG_CHANNELS[colour_type], bit_depth)
 
 
-def decode_png(data: bytes, *, grayscale: bool = False) -> np.ndarray:
-    """PNG bytes -> array (BGR for colour, as cv2 gives); LayoutError when truncated or corrupt."""
-    flag = cv2.IMREAD_UNCHANGED if grayscale else cv2.IMREAD_COLOR
+def _png_kind(data: bytes) -> tuple[int, int, bool] | None:
+    """(bit depth, colour type, has a tRNS chunk) from the chunks before the first IDAT; None when
+    the bytes do not start like a PNG."""
+    if data[:8] != _PNG_SIG or data[12:16] != b"IHDR":
+        return None
+    bit_depth, colour_type = data[24], data[25]
+    pos, trns = 8, False
+    while pos + 8 <= len(data):
+        length = int.from_bytes(data[pos:pos + 4], "big")
+        kind = data[pos + 4:pos + 8]
+        if kind == b"IDAT":
+            break
+        trns = trns or kind == b"tRNS"
+        pos += 12 + length
+    return bit_depth, colour_type, trns
+
+
+def decode_png(data: bytes, *, grayscale: bool = False, channels: Literal["bgr", "rgb"] = "bgr") -> np.ndarray:
+    """PNG bytes -> array: colour H x W x 3 in `channels` order (BGR by default, as cv2 gives),
+    grayscale as stored (H x W for a 1-channel PNG); LayoutError when truncated or corrupt.
+
+    The layout's own kinds (8-bit RGB, 8-bit gray, no transparency) decode with libspng, about
+    1.3x faster than OpenCV's libpng with identical pixels (PNG is lossless); every other kind goes
+    through OpenCV's own conversions (IMREAD_COLOR, IMREAD_UNCHANGED), so the pixels never depend
+    on which decoder ran."""
     # A file cut short has no IEND chunk; catching that here also spares the user libpng's own
     # "input buffer is incomplete" line on stderr for every truncated file.
-    complete = b"IEND" in data[-64:]
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag) if complete else None
+    if b"IEND" not in data[-64:]:
+        raise LayoutError("PNG cannot be decoded (truncated or corrupt)")
+    if _png_kind(data) == (8, 0 if grayscale else 2, False):
+        try:
+            img = pyspng.load(data)
+        except RuntimeError:
+            raise LayoutError("PNG cannot be decoded (truncated or corrupt)") from None
+        return cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if not grayscale and channels == "bgr" else img
+    flag = cv2.IMREAD_UNCHANGED if grayscale else cv2.IMREAD_COLOR
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
     if img is None:
         raise LayoutError("PNG cannot be decoded (truncated or corrupt)")
-    return img
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if not grayscale and channels == "rgb" else img
+
+
+def read_depth_counts(traj_dir: Path, root: Path, camera: str, tick: int) -> np.ndarray:
+    """The uint8 counts of `<camera>_depth/<tick>.png` (metres: `decode_depth_m`); FrameInputError
+    with the ledger's reason when the file is missing, duplicated, outside the root, not a
+    1-channel 8-bit PNG, or undecodable."""
+    folder = traj_dir / depth_dir(camera)
+    files = list_ticks(folder, ".png").get(tick, [])
+    if not files:
+        missing = f"{folder.name}/ folder" if not folder.is_dir() else f"{folder.name}/{tick:06d}.png"
+        raise FrameInputError("missing_depth", f"{missing} is missing")
+    if len(files) > 1:
+        raise FrameInputError("duplicate_frame", f"{folder.name}/ has {len(files)} files for tick {tick}")
+    path = files[0]
+    if leaves_root(root, path):
+        raise FrameInputError("path_escapes_root", f"{folder.name}/{path.name} resolves outside the source root")
+    try:
+        header = read_png_header(path)
+        if header.channels != 1 or header.bit_depth != 8:
+            raise FrameInputError("depth_channels", f"{folder.name}/{path.name} has {header.channels} channel(s) at "
+                                                    f"{header.bit_depth} bit, expected 1 at 8")
+        with open(path, "rb") as f:
+            return decode_png(f.read(), grayscale=True)
+    except FrameInputError:
+        raise
+    except (LayoutError, OSError) as e:
+        raise FrameInputError("decode_failed", f"{folder.name}/{path.name}: {e}") from None

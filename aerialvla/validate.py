@@ -7,15 +7,14 @@ the shard schema; MCAP shards hold the same frames as their Parquet twins; count
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
-from typing import Any
 
 import polars as pl
 import pyarrow.parquet as pq
 
-from aerialvla.errors import ShardFormatError
+from aerialvla.errors import ManifestError, ShardFormatError
+from aerialvla.run_manifest import RunManifest, ShardRecord
 from aerialvla.shard_schema import SHARD_SCHEMA
 from pipeline.hashing import sha256_file
 
@@ -24,47 +23,43 @@ def validate_run(run: Path) -> tuple[list[str], str]:
     """(problems, a one-line summary of what was checked)."""
     run = Path(run)
     try:
-        manifest: dict[str, Any] = json.loads((run / "manifest.json").read_text())
-    except FileNotFoundError:
-        return [f"{run / 'manifest.json'} is missing: not a completed run"], ""
-    except json.JSONDecodeError as e:
-        return [f"manifest.json does not parse: {e}"], ""
+        manifest = RunManifest.load(run)
+    except ManifestError as e:
+        return [str(e)], ""
     problems: list[str] = []
-    shards = manifest.get("shards", [])
-    for rec in shards:
-        path = run / rec["path"]
+    for rec in manifest.shards:
+        path = run / rec.path
         if not path.is_file():
-            problems.append(f"{rec['path']}: missing")
+            problems.append(f"{rec.path}: missing")
             continue
-        if path.stat().st_size != rec["bytes"]:
-            problems.append(f"{rec['path']}: {path.stat().st_size} bytes, manifest says {rec['bytes']}")
+        if path.stat().st_size != rec.bytes:
+            problems.append(f"{rec.path}: {path.stat().st_size} bytes, manifest says {rec.bytes}")
         digest = sha256_file(path)
-        if digest != rec["sha256"]:
-            problems.append(f"{rec['path']}: sha256 {digest[:16]}... != manifest {rec['sha256'][:16]}...")
+        if digest != rec.sha256:
+            problems.append(f"{rec.path}: sha256 {digest[:16]}... != manifest {rec.sha256[:16]}...")
             continue
         problems += _check_shard(run, rec)
     problems += _check_counts(run, manifest)
-    listed = {rec["path"] for rec in shards}
+    listed = {rec.path for rec in manifest.shards}
     for f in sorted((run / "shards").rglob("shard-*")) if (run / "shards").is_dir() else []:
-        if str(f.relative_to(run)) not in listed:
+        if f.relative_to(run).as_posix() not in listed:
             problems.append(f"{f.relative_to(run)}: not listed in the manifest")
-    frames = manifest.get("totals", {}).get("kept", 0)
-    return problems, f"{len(shards)} shard(s) re-hashed, {frames} kept frames reconciled in {run}"
+    return problems, f"{len(manifest.shards)} shard(s) re-hashed, {manifest.totals.kept} kept frames reconciled in {run}"
 
 
-def _check_shard(run: Path, rec: dict[str, Any]) -> list[str]:
-    path = run / rec["path"]
-    if rec["format"] == "parquet":
+def _check_shard(run: Path, rec: ShardRecord) -> list[str]:
+    path = run / rec.path
+    if rec.format == "parquet":
         try:
             schema = pq.read_schema(path)
             rows = pq.ParquetFile(path).metadata.num_rows
         except Exception as e:  # pyarrow raises several types for a damaged file
-            return [f"{rec['path']}: unreadable Parquet ({e})"]
+            return [f"{rec.path}: unreadable Parquet ({e})"]
         out = []
         if not schema.remove_metadata().equals(SHARD_SCHEMA):
-            out.append(f"{rec['path']}: schema differs from the shard schema")
-        if rows != rec["rows"]:
-            out.append(f"{rec['path']}: {rows} rows, manifest says {rec['rows']}")
+            out.append(f"{rec.path}: schema differs from the shard schema")
+        if rows != rec.rows:
+            out.append(f"{rec.path}: {rows} rows, manifest says {rec.rows}")
         return out
     from aerialvla.mcap_io import iter_mcap_labels, read_mcap_summary
 
@@ -72,38 +67,38 @@ def _check_shard(run: Path, rec: dict[str, Any]) -> list[str]:
         summary = read_mcap_summary(path)
         frames = [(lab["traj_id"], lab["frame"]) for lab in iter_mcap_labels(path)]
     except ShardFormatError as e:
-        return [f"{rec['path']}: {e}"]
-    out = [f"{rec['path']}: {c['topic']} has {c['message_count']} messages, expected {rec['rows']}"
-           for c in summary["channels"] if c["message_count"] != rec["rows"]]
-    twin = run / rec["path"].replace("shards/mcap/", "shards/parquet/", 1).replace(".mcap", ".parquet")
+        return [f"{rec.path}: {e}"]
+    out = [f"{rec.path}: {c['topic']} has {c['message_count']} messages, expected {rec.rows}"
+           for c in summary["channels"] if c["message_count"] != rec.rows]
+    twin = run / rec.path.replace("shards/mcap/", "shards/parquet/", 1).replace(".mcap", ".parquet")
     if twin.is_file():
         table = pq.read_table(twin, columns=["traj_id", "frame"])
         if frames != list(zip(table.column("traj_id").to_pylist(), table.column("frame").to_pylist())):
-            out.append(f"{rec['path']}: frames differ from its Parquet twin {twin.relative_to(run)}")
+            out.append(f"{rec.path}: frames differ from its Parquet twin {twin.relative_to(run)}")
     return out
 
 
-def _check_counts(run: Path, manifest: dict[str, Any]) -> list[str]:
-    from pipeline.run import ReconciliationError, reconcile
+def _check_counts(run: Path, manifest: RunManifest) -> list[str]:
+    from pipeline.run import LEDGER_FILE, ReconciliationError, reconcile
 
     out = []
     try:
-        reconcile(manifest)
+        reconcile(manifest.raw)
     except ReconciliationError as e:
         out.append(f"manifest counts: {e}")
     try:
-        ledger = pl.read_parquet(run / "ledger.parquet", columns=["status", "shard"])
+        ledger = pl.read_parquet(run / LEDGER_FILE, columns=["status", "shard"])
     except FileNotFoundError:
-        return out + ["ledger.parquet is missing"]
+        return out + [f"{LEDGER_FILE} is missing"]
     status = Counter(ledger.get_column("status").to_list())
-    t = manifest["totals"]
-    for k, key in (("kept", "kept"), ("dropped", "dropped"), ("quarantined", "quarantined")):
-        if status.get(k, 0) != t[key]:
-            out.append(f"ledger has {status.get(k, 0)} {k} frames, manifest totals say {t[key]}")
-    if ledger.height != t["frames_in"]:
-        out.append(f"ledger has {ledger.height} rows, manifest says {t['frames_in']} frames in")
+    t = manifest.totals
+    for k, n in (("kept", t.kept), ("dropped", t.dropped), ("quarantined", t.quarantined)):
+        if status.get(k, 0) != n:
+            out.append(f"ledger has {status.get(k, 0)} {k} frames, manifest totals say {n}")
+    if ledger.height != t.received:
+        out.append(f"ledger has {ledger.height} rows, manifest says {t.received} frames in")
     per_shard = Counter(ledger.filter(pl.col("status") == "kept").get_column("shard").to_list())
-    for rec in manifest.get("shards", []):
-        if rec["format"] == "parquet" and per_shard.get(rec["path"], 0) != rec["rows"]:
-            out.append(f"{rec['path']}: ledger places {per_shard.get(rec['path'], 0)} kept frames there, manifest {rec['rows']}")
+    for rec in manifest.shard_records("parquet"):
+        if per_shard.get(rec.path, 0) != rec.rows:
+            out.append(f"{rec.path}: ledger places {per_shard.get(rec.path, 0)} kept frames there, manifest {rec.rows}")
     return out

@@ -9,10 +9,8 @@ flown path, every frame coloured by its fate, and the target. One entity subtree
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +20,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from aerialvla.errors import LayoutError
-from aerialvla.geofilter import region_slice
+from aerialvla.geofilter import FilterParams, region_slice
 from aerialvla.geometry import body_to_world, quat_from_euler
+from aerialvla.run_manifest import RunManifest
 from aerialvla.traveluav import decode_depth_m, decode_png, depth_dir, is_inside
 from pipeline.atomic import write_atomic
 
@@ -39,22 +38,7 @@ BEARING_COLOUR = (30, 120, 255)
 _INGEST_COLUMNS = ["traj_id", "map", "uuid", "frame", "px", "py", "pz", "yaw", "target_x", "target_y", "target_z",
                    "description", "split", "difficulty"]
 _LEDGER_COLUMNS = ["traj_id", "frame", "status", "stage", "reason", "detail", "bearing_deg", "hint", "yaw_rate",
-                   "candidate", "side", "min_lateral_depth_m", "evasion"]
-
-
-@dataclass(frozen=True)
-class FilterSettings:
-    bearing_threshold_deg: float
-    yaw_rate_eps_rad_s: float
-    depth_threshold_m: float
-    region: tuple[float, float, float, float]  # y0, y1, x0, x1 as fractions of the image
-
-    @classmethod
-    def from_manifest(cls, manifest: Mapping[str, Any]) -> FilterSettings:
-        cfg, eff = manifest["config"]["geofilter"], manifest["geofilter"]
-        region = eff.get("region", cfg["region"])
-        return cls(float(cfg["bearing_threshold_deg"]), float(eff["yaw_rate_eps_rad_s"]),
-                   float(eff["depth_threshold_m"]), tuple(float(v) for v in region))  # type: ignore[arg-type]
+                   "candidate", "side", "min_lateral_depth_m", "evasion", "explanation"]
 
 
 def fate_of(row: Mapping[str, Any]) -> str:
@@ -64,23 +48,12 @@ def fate_of(row: Mapping[str, Any]) -> str:
     return str(row["status"])
 
 
-def reason_text(row: Mapping[str, Any], s: FilterSettings) -> str:
-    """The decision with the values that made it, e.g.
-    'DROP lateral_clear: bearing 74.2 deg, |yaw rate| 0.010 rad/s <= eps 0.128 rad/s, min right depth 35.3 m > 20 m'."""
-    measured = [f"bearing {row['bearing_deg']:.1f} deg"]
-    if row["yaw_rate"] is not None:
-        measured.append(f"|yaw rate| {abs(row['yaw_rate']):.3f} rad/s <= eps {s.yaw_rate_eps_rad_s:.3f} rad/s")
-    depth = row["min_lateral_depth_m"]
-    if depth is not None:
-        cmp = ">" if depth > s.depth_threshold_m else "<="
-        measured.append(f"min {row['side']} depth {depth:.1f} m {cmp} {s.depth_threshold_m:g} m")
-    values = ", ".join(measured)
-    if row["stage"] == "geofilter" and row["status"] == "dropped":
-        return f"DROP {row['reason']}: {values}"
-    if row["stage"] == "geofilter" and row["status"] == "quarantined":  # the detail names the unusable input
-        return f"QUARANTINE {row['reason']}: {values} ({row['detail']})"
-    text = f"KEEP evasion: {values}" if row["evasion"] else f"CANDIDATE: {values}"
-    if row["status"] != "kept":  # a later stage decided its final fate
+def reason_text(row: Mapping[str, Any]) -> str:
+    """The filter's own explanation of its decision (the ledger's `explanation`, e.g. 'DROP
+    lateral_clear: |bearing| 74.2 > 60 deg, |step yaw rate| 0.0100 <= 0.1282 rad/s, min right depth
+    35.30 m > 20 m'), and the frame's final fate when a later stage decided it."""
+    text = str(row["explanation"])
+    if row["status"] != "kept" and row["stage"] != "geofilter":
         text += f"; then {row['status']} at {row['stage']} ({row['reason']})"
     return text
 
@@ -94,9 +67,12 @@ def write_recording(run_dir: Path, out_path: Path, *, source_root: Path | None =
     """Write the .rrd of the run's geofilter candidates (first `max_frames` in (traj_id, frame) order,
     their trajectories in full) to out_path atomically; returns out_path."""
     run_dir, out_path = Path(run_dir), Path(out_path)
-    manifest = json.loads((run_dir / "manifest.json").read_text())
-    source = Path(source_root if source_root is not None else manifest["dataset"]["source"])
-    settings = FilterSettings.from_manifest(manifest)
+    manifest = RunManifest.load(run_dir)
+    # the manifest records the source as given (relative to where curate ran) or by name
+    source = Path(source_root if source_root is not None else manifest.dataset.source)
+    if not source.is_dir():
+        raise LayoutError(f"the run's source {source} is not a folder here; give it with --source")
+    settings = FilterParams.from_config(manifest.config["geofilter"])
     ledger = pl.read_parquet(run_dir / "ledger.parquet", columns=_LEDGER_COLUMNS)
     candidates = ledger.filter(pl.col("candidate").fill_null(False)).sort("traj_id", "frame")
     if max_frames is not None:
@@ -144,11 +120,11 @@ def _read_parts(folder: Path, traj_ids: Sequence[str], columns: Sequence[str]) -
     return pl.scan_parquet(files).select(columns).filter(pl.col("traj_id").is_in(list(traj_ids))).collect()
 
 
-def _read_mosaics(run_dir: Path, manifest: Mapping[str, Any], traj_ids: Sequence[str]) -> dict[str, dict[int, bytes]]:
+def _read_mosaics(run_dir: Path, manifest: RunManifest, traj_ids: Sequence[str]) -> dict[str, dict[int, bytes]]:
     """JPEG per (traj_id, frame): the mosaic stage's parts (every frame that got one), or, when those
     are gone, the Parquet shards (kept frames only)."""
     df = _read_parts(run_dir / "stages" / "mosaic" / "parts", traj_ids, ["traj_id", "frame", "mosaic"])
-    shards = sorted(run_dir / s["path"] for s in manifest["shards"] if s["format"] == "parquet")
+    shards = [run_dir / s.path for s in manifest.shard_records("parquet")]
     if df.is_empty() and shards and traj_ids:
         df = (pl.scan_parquet(shards).select("traj_id", "frame", pl.col("image").alias("mosaic"))
               .filter(pl.col("traj_id").is_in(list(traj_ids))).collect())
@@ -181,7 +157,7 @@ def _blueprint(traj_ids: Sequence[str], roots: Sequence[str]) -> rrb.Blueprint:
 
 
 def _log_trajectory(rec: rr.RecordingStream, root: str, frames: pl.DataFrame, mosaics: Mapping[int, bytes],
-                    shown: set[tuple[str, int]], source: Path, s: FilterSettings) -> None:
+                    shown: set[tuple[str, int]], source: Path, s: FilterParams) -> None:
     rows = frames.to_dicts()
     first = rows[0]
     posed = [r for r in rows if r["px"] is not None and r["py"] is not None and r["pz"] is not None]
@@ -228,8 +204,8 @@ def _bearing_vector(r: Mapping[str, Any], pos: np.ndarray, target: np.ndarray | 
     return body_to_world(heading, [math.cos(theta) * length, math.sin(theta) * length, 0.0])
 
 
-def _log_decision(rec: rr.RecordingStream, root: str, r: Mapping[str, Any], source: Path, s: FilterSettings) -> None:
-    text = reason_text(r, s)
+def _log_decision(rec: rr.RecordingStream, root: str, r: Mapping[str, Any], source: Path, s: FilterParams) -> None:
+    text = reason_text(r)
     depth = None
     if r["side"] is not None:  # None: the filter never got a depth map (it quarantined the frame)
         path = source / r["map"] / r["uuid"] / depth_dir(f"{r['side']}camera") / f"{int(r['frame']):06d}.png"
@@ -253,7 +229,7 @@ def _log_decision(rec: rr.RecordingStream, root: str, r: Mapping[str, Any], sour
     rec.log(f"{root}/reason", rr.TextLog(text, level=level))
 
 
-def _summary(rows: Sequence[Mapping[str, Any]], s: FilterSettings) -> str:
+def _summary(rows: Sequence[Mapping[str, Any]], s: FilterParams) -> str:
     first = rows[0]
     fates: dict[str, int] = {}
     for r in rows:
@@ -263,7 +239,8 @@ def _summary(rows: Sequence[Mapping[str, Any]], s: FilterSettings) -> str:
         f"split `{first['split']}`, difficulty `{first['difficulty']}`, {len(rows)} frames: "
         + ", ".join(f"{k} {v}" for k, v in sorted(fates.items())),
         f"Target: {first['description']}",
-        f"Filter: |bearing| > {s.bearing_threshold_deg:g} deg, |yaw rate| <= {s.yaw_rate_eps_rad_s:.3f} rad/s, "
-        f"min lateral depth over region {list(s.region)} > {s.depth_threshold_m:g} m drops the frame.",
+        f"Filter: |bearing| > {s.bearing_threshold_deg:g} deg, |{s.rate_name}| <= {s.yaw_rate_eps_rad_s:.4f} rad/s "
+        f"(terminal frames never), min lateral depth over region {list(s.region)} > {s.depth_threshold_m:g} m "
+        "drops the frame.",
     ]
     return "\n\n".join(lines)

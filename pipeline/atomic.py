@@ -1,7 +1,9 @@
-"""Atomic writes: a file appears under its final name complete, or not at all.
+"""The one atomic writer: a file appears under its final name complete, or not at all.
 
 Temporary names start with '.' and end with '.tmp', so a reader (or a resumed run) never mistakes
-a half-written file for a finished one; a SIGKILL leaves only a stray temporary file behind.
+a half-written file for a finished one; a SIGKILL leaves only a stray temporary file behind, which
+`remove_stale_temps` clears. `durable=True` also fsyncs before the rename, so the rename cannot
+reach the disk before the data (power loss); files that can be rebuilt cheaply skip it.
 """
 
 from __future__ import annotations
@@ -10,41 +12,59 @@ import json
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # polars is not imported here: the layout writer uses this module too
+    import polars as pl
+
+TEMP_SUFFIX = ".tmp"
 
 
 def temp_path(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    return path.with_name(f".{path.name}.{os.getpid()}{TEMP_SUFFIX}")
 
 
-def write_atomic(path: Path, writer: Callable[[Path], None]) -> None:
-    """Call `writer(tmp)` then rename tmp onto `path` (fsync first: the rename must not outrun the data)."""
+def write_atomic(path: Path, writer: Callable[[Path], None], *, durable: bool = True) -> None:
+    """Call `writer(tmp)`, then rename tmp onto `path` (after an fsync when `durable`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temp_path(path)
     try:
         writer(tmp)
-        with open(tmp, "rb") as f:
-            os.fsync(f.fileno())
+        if durable:
+            fd = os.open(tmp, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
         os.replace(tmp, path)
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
 
 
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    write_atomic(path, lambda tmp: tmp.write_bytes(data))
+def write_bytes_atomic(path: Path, data: bytes, *, durable: bool = True) -> None:
+    write_atomic(path, lambda tmp: tmp.write_bytes(data), durable=durable)
 
 
-def write_json_atomic(path: Path, obj: Any) -> None:
-    write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+def json_bytes(obj: Any) -> bytes:
+    """Canonical JSON text of a record: sorted keys, indented, newline-terminated."""
+    return (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode()
+
+
+def write_json_atomic(path: Path, obj: Any, *, durable: bool = True) -> None:
+    write_bytes_atomic(path, json_bytes(obj), durable=durable)
+
+
+def write_parquet_atomic(path: Path, df: pl.DataFrame) -> None:
+    write_atomic(path, lambda tmp: df.write_parquet(tmp, compression="zstd", statistics=True))
 
 
 def remove_stale_temps(folder: Path) -> int:
     """Delete temporaries left by a killed run; returns how many."""
     n = 0
     if folder.is_dir():
-        for p in folder.rglob(".*.tmp"):
+        for p in folder.rglob(f".*{TEMP_SUFFIX}"):
             p.unlink(missing_ok=True)
             n += 1
     return n

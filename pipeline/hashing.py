@@ -1,13 +1,15 @@
-"""Stable hashes: of files, of JSON-able objects, of task keys, of the code itself."""
+"""Stable hashes: of files, of JSON-able objects, of task keys, and of the code a stage runs."""
 
 from __future__ import annotations
 
+import ast
 import hashlib
+import importlib.util
 import json
+import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
-
-_CODE_PACKAGES = ("aerialvla", "pipeline", "stages")
 
 
 def sha256_file(path: Path, *, chunk: int = 1 << 20) -> str:
@@ -28,12 +30,84 @@ def task_id(key: str) -> str:
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
-def code_version() -> str:
-    """sha256 over the toolkit's own source files: any code change invalidates completed stages."""
-    root = Path(__file__).resolve().parent.parent
+def file_record(path: Path, root: Path) -> dict[str, Any]:
+    """Path relative to `root`, sha256 and size of one output file."""
+    return {"path": Path(path).relative_to(root).as_posix(), "sha256": sha256_file(path), "bytes": path.stat().st_size}
+
+
+# ---------------------------------------------------------------- code fingerprints
+
+def source_closure(module: str, packages: Sequence[str]) -> dict[str, Path]:
+    """Module name -> source file for `module` and every module of `packages` it imports,
+    transitively, with the `__init__.py` of each package on the way (they run on import). Imports
+    are read from the source (lazy imports inside functions count too), so nothing is imported to
+    find them."""
+    roots = tuple(packages)
+    seen: dict[str, Path] = {}
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        if name in seen or not _inside(name, roots):
+            continue
+        path = _origin(name)
+        if path is None:
+            continue
+        seen[name] = path
+        parts = name.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))]  # parent packages
+        todo += [m for m in _imports(path, name) if m not in seen]
+    return dict(sorted(seen.items()))
+
+
+def source_fingerprint(module: str, packages: Sequence[str]) -> str:
+    """sha256 over the closure's module names and source bytes (not their paths: a clone in another
+    folder has the same fingerprint). Editing a module the stage does not import (the simulator,
+    the data card) leaves it unchanged."""
     h = hashlib.sha256()
-    for pkg in _CODE_PACKAGES:
-        for path in sorted((root / pkg).rglob("*.py")):
-            h.update(str(path.relative_to(root)).encode())
-            h.update(path.read_bytes())
+    for name, path in source_closure(module, packages).items():
+        h.update(name.encode() + b"\0")
+        h.update(path.read_bytes())
     return h.hexdigest()[:16]
+
+
+def _inside(name: str, roots: tuple[str, ...]) -> bool:
+    return name.split(".", 1)[0] in roots
+
+
+def _origin(name: str) -> Path | None:
+    try:
+        spec = importlib.util.find_spec(name)
+    except (ImportError, ValueError):
+        return None
+    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+        return None
+    return Path(spec.origin)
+
+
+_parsed: dict[tuple[str, int, int], list[str]] = {}
+
+
+def _imports(path: Path, module: str) -> list[str]:
+    """Absolute names of the modules `path` imports (and the names a `from X import y` could mean:
+    X.y when y is a submodule). Cached by (path, mtime, size): cheap to revalidate every run."""
+    st = os.stat(path)
+    key = (str(path), st.st_mtime_ns, st.st_size)
+    if key not in _parsed:
+        tree = ast.parse(path.read_bytes(), filename=str(path))
+        is_package = path.name == "__init__.py"
+        package = module if is_package else module.rpartition(".")[0]
+        names: list[str] = []
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                names += [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    anchor = package.split(".")
+                    anchor = anchor[: len(anchor) - (node.level - 1)] if node.level > 1 else anchor
+                    base = ".".join([*anchor, base] if base else anchor)
+                names.append(base)
+                names += [f"{base}.{a.name}" for a in node.names if a.name != "*"]
+        _parsed[key] = [n for n in names if n]
+    return _parsed[key]
+

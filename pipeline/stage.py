@@ -1,26 +1,37 @@
-"""What a stage is: a discrete job over tasks, each task writing one part file with the fate of
-every frame it received.
+"""What a stage is: a discrete job over tasks, each task writing one part with the fate of every
+record it received.
 
-A part is a table keyed by (traj_id, frame) with the columns `status` ("kept" | "dropped" |
-"quarantined"), `reason` and `detail`, plus the stage's own columns. A frame a stage does not
-keep never reaches the next stage; the ledger is the join of all parts.
+A part is a table keyed by the stages' `RecordKey` columns, with the fate columns `status`
+("kept" | "dropped" | "quarantined"), `reason` and `detail`, plus the stage's own columns. A record
+a stage does not keep never reaches the next stage; the ledger is the join of all parts. The engine
+knows nothing else about the records: what they are called, and what groups them, comes from the
+stages.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
 import polars as pl
 
+from pipeline import parts
+from pipeline.hashing import source_fingerprint
+
 KEPT, DROPPED, QUARANTINED = "kept", "dropped", "quarantined"
 FATE_COLUMNS = ("status", "reason", "detail")
 
-# Parts written during the current task chain, so the next stage of the same trajectory reads
-# them from memory instead of decoding the file just written (see runner.execute_chain).
-_CHAIN_PARTS: dict[Path, pl.DataFrame] = {}
+
+@dataclass(frozen=True)
+class RecordKey:
+    """How the stages of one pipeline identify a record: `columns` key every part and the ledger;
+    `unit` is the column naming the unit a task covers, `units` how totals call those units."""
+
+    columns: tuple[str, ...]
+    unit: str
+    units: str
 
 
 @dataclass(frozen=True)
@@ -34,30 +45,30 @@ class Task:
 
 @dataclass(frozen=True)
 class RunContext:
-    """Everything a task needs, picklable so it crosses into worker processes."""
+    """Everything a task needs, picklable so it crosses into worker processes. `inputs` names the
+    run's input locations besides `source_root` (as resolved paths: never recorded in outputs)."""
 
     out_dir: Path
     source_root: Path
     config: Mapping[str, Any]
-    code_version: str
+    inputs: Mapping[str, str | None] = field(default_factory=dict)
 
     def stage_dir(self, stage: str) -> Path:
-        return self.out_dir / "stages" / stage
+        return parts.stage_dir(self.out_dir, stage)
 
     def part_path(self, stage: str, task_id: str) -> Path:
-        return self.stage_dir(stage) / "parts" / f"{task_id}.parquet"
+        return parts.part_path(self.out_dir, stage, task_id)
 
-    def read_part(self, stage: str, task_id: str, columns: list[str] | None = None) -> pl.DataFrame:
-        path = self.part_path(stage, task_id)
-        cached = _CHAIN_PARTS.get(path)
-        if cached is not None:
-            return cached if columns is None else cached.select(columns)
-        return pl.read_parquet(path, columns=columns)
+    def read_part(self, stage: str, task_id: str, columns: Sequence[str] | None = None) -> pl.DataFrame:
+        return parts.read_part(self.out_dir, stage, task_id, columns)
+
+    def read_sidecar(self, stage: str, task_id: str) -> dict[str, Any] | None:
+        return parts.read_sidecar(self.out_dir, stage, task_id)
 
 
 @dataclass
 class TaskResult:
-    """What a task reports back: its part (written by the runner) and a JSON-able summary."""
+    """What a task reports back: its part (committed by the runner) and a JSON-able summary."""
 
     part: pl.DataFrame
     summary: dict[str, Any] = field(default_factory=dict)
@@ -69,15 +80,27 @@ class Stage:
     `upstream`: stages whose parts this one reads (their completion is required, and their part
     hashes enter each task's fingerprint, so an upstream change re-runs exactly what it touched).
     `audit_columns`: columns of this stage's parts that the ledger keeps.
-    A chainable stage's plan must give a subset of the first chained stage's task ids.
+    `chainable`: consecutive chainable stages with per-unit tasks run as one chain per task in a
+    worker (no barrier between them); each still writes its own parts, manifest and marker. A
+    chainable stage's plan must give a subset of the first chained stage's task ids.
+    `version`: an explicit code version; None fingerprints the source the stage runs instead (its
+    module and every module of `code_packages` it imports, see `code_fingerprint`).
     """
 
     name: ClassVar[str]
+    record_key: ClassVar[RecordKey]
     upstream: ClassVar[tuple[str, ...]] = ()
     audit_columns: ClassVar[tuple[str, ...]] = ()
-    # Consecutive chainable stages with per-trajectory tasks run as one chain per trajectory in a
-    # worker (no barrier between them); each still writes its own parts, manifest and marker.
     chainable: ClassVar[bool] = False
+    version: ClassVar[str | None] = None
+    code_packages: ClassVar[tuple[str, ...]] = ()
+
+    def code_fingerprint(self) -> str:
+        """What decides whether the stage's code changed: an edit anywhere else re-runs nothing."""
+        if self.version is not None:
+            return self.version
+        module = type(self).__module__
+        return source_fingerprint(module, self.code_packages or (module.split(".", 1)[0],))
 
     def config(self, config: Mapping[str, Any]) -> dict[str, Any]:
         """The slice of the run config that affects this stage (its hash decides skipping)."""
@@ -88,9 +111,7 @@ class Stage:
 
     def input_fingerprint(self, task: Task, ctx: RunContext) -> str:
         """Hash of what this task reads. Default: the upstream part hashes for the same task id."""
-        from pipeline.runner import part_sha256
-
-        return "|".join(part_sha256(ctx, s, task.id) for s in self.upstream)
+        return "|".join(parts.part_sha256(ctx.out_dir, s, task.id) for s in self.upstream)
 
     def outputs(self, task: Task, ctx: RunContext) -> list[Path]:
         """Files the task writes besides its part; a task whose outputs are gone is re-run."""

@@ -90,17 +90,16 @@ def replicate(source: Path, dest: Path, copies: int) -> Path:
 def run_pipeline_in_process(source: Path, out: Path, workers: int) -> tuple[int, float]:
     """The curation itself (every stage, ledger, manifest): no interpreter start-up, no card."""
     from aerialvla.config import resolve
-    from pipeline.hashing import code_version
     from pipeline.run import run_pipeline
     from pipeline.stage import RunContext
-    from stages import STAGES
+    from stages import all_stages
 
     shutil.rmtree(out, ignore_errors=True)
-    cfg = resolve({}) | {"name": source.name, "inputs": {}}
-    ctx = RunContext(out, source.resolve(), cfg, code_version())
+    cfg = resolve({}) | {"name": source.name}
+    ctx = RunContext(out, source.resolve(), cfg)
     t = time.perf_counter()
-    report = run_pipeline(STAGES, ctx, workers=workers, progress=False)
-    return report.manifest["totals"]["frames_in"], time.perf_counter() - t
+    report = run_pipeline(all_stages(), ctx, workers=workers, progress=False)
+    return report.manifest["totals"]["in"], time.perf_counter() - t
 
 
 def main() -> None:

@@ -1,22 +1,36 @@
-"""The curation stages, in the order they run. Each module is a thin job applying `aerialvla`
-functions to trajectories through the `pipeline` contract."""
+"""The curation stages. `STAGE_ORDER` is the one definition of their order (the CLI's `stage`
+commands, the shards stage's inputs and the run manifest follow it); importing this package
+is cheap, `all_stages()` imports the stage modules."""
 
 from __future__ import annotations
 
-from pipeline.stage import Stage
-from stages.binning import BinningStage
-from stages.geofilter import GeofilterStage
-from stages.hints import HintsStage
-from stages.ingest import IngestStage
-from stages.mosaic import MosaicStage
-from stages.shards import ShardsStage
+import importlib
+from typing import TYPE_CHECKING
 
-STAGES: tuple[Stage, ...] = (IngestStage(), MosaicStage(), HintsStage(), GeofilterStage(), BinningStage(), ShardsStage())
-STAGE_NAMES = tuple(s.name for s in STAGES)
+if TYPE_CHECKING:
+    from pipeline.stage import Stage
+
+# stage name -> "module:class", in the order the stages run
+_REGISTRY = {
+    "ingest": "stages.ingest:IngestStage",
+    "mosaic": "stages.mosaic:MosaicStage",
+    "hints": "stages.hints:HintsStage",
+    "geofilter": "stages.geofilter:GeofilterStage",
+    "binning": "stages.binning:BinningStage",
+    "shards": "stages.shards:ShardsStage",
+}
+STAGE_ORDER: tuple[str, ...] = tuple(_REGISTRY)
 
 
 def get_stage(name: str) -> Stage:
-    for s in STAGES:
-        if s.name == name:
-            return s
-    raise KeyError(f"unknown stage {name!r}; stages are {', '.join(STAGE_NAMES)}")
+    try:
+        module, cls = _REGISTRY[name].split(":")
+    except KeyError:
+        raise KeyError(f"unknown stage {name!r}; stages are {', '.join(STAGE_ORDER)}") from None
+    stage = getattr(importlib.import_module(module), cls)()
+    assert stage.name == name, (stage.name, name)
+    return stage
+
+
+def all_stages() -> tuple[Stage, ...]:
+    return tuple(get_stage(n) for n in STAGE_ORDER)

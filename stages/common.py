@@ -1,4 +1,5 @@
-"""Small helpers every per-trajectory stage shares."""
+"""What every curation stage shares: the record key, the code it is fingerprinted by, the
+per-trajectory plan, and small part helpers."""
 
 from __future__ import annotations
 
@@ -8,13 +9,22 @@ from typing import Any
 import polars as pl
 
 from pipeline.hashing import stable_hash
-from pipeline.stage import KEPT, RunContext, Stage, Task
+from pipeline.stage import KEPT, RecordKey, RunContext, Stage, Task
 from stages.sources import plan_sources
 
 KEY = ("traj_id", "frame")
+RECORD_KEY = RecordKey(columns=KEY, unit="traj_id", units="trajectories")
 
 
-class TrajectoryStage(Stage):
+class CurationStage(Stage):
+    """A stage of this toolkit: records are image frames of trajectories; its code fingerprint
+    follows imports into the toolkit's own packages."""
+
+    record_key = RECORD_KEY
+    code_packages = ("stages", "aerialvla", "pipeline")
+
+
+class TrajectoryStage(CurationStage):
     """A stage with one task per trajectory, the same ids the ingest used."""
 
     chainable = True

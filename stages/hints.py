@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import Any
 
 import numpy as np
@@ -13,6 +14,7 @@ from pipeline.stage import KEPT, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, frame_seed, kept, part
 
 POSE = ["px", "py", "pz", "qx", "qy", "qz", "qw", "target_x", "target_y", "target_z", "description"]
+SCHEMA = {"bearing_true_deg": pl.Float64, "bearing_deg": pl.Float64, "hint": pl.String, "prompt": pl.String}
 
 
 class HintsStage(TrajectoryStage):
@@ -22,30 +24,20 @@ class HintsStage(TrajectoryStage):
 
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         cfg = ctx.config["hints"]
-        received = kept(ctx, "mosaic", task.id, [])
+        noise, seed = cfg["bearing_noise_deg"], cfg["noise_seed"]
+        received = kept(ctx, "mosaic", task.id, []).select("traj_id", "frame")
         poses = ctx.read_part("ingest", task.id, ["traj_id", "frame", *POSE])
-        frames = received.join(poses, on=["traj_id", "frame"], how="left")
         rows: list[dict[str, Any]] = []
-        for r in frames.iter_rows(named=True):
-            rng = np.random.default_rng(frame_seed(cfg["noise_seed"], r["traj_id"], r["frame"]))
+        for r in received.join(poses, on=["traj_id", "frame"], how="left").iter_rows(named=True):
+            rng = np.random.default_rng(frame_seed(seed, r["traj_id"], r["frame"])) if noise > 0 else None
             true, theta, hint = hint_at((r["px"], r["py"], r["pz"]), (r["qx"], r["qy"], r["qz"], r["qw"]),
-                                        (r["target_x"], r["target_y"], r["target_z"]),
-                                        noise_deg=cfg["bearing_noise_deg"], rng=rng)
+                                        (r["target_x"], r["target_y"], r["target_z"]), noise_deg=noise, rng=rng)
             rows.append({"traj_id": r["traj_id"], "frame": r["frame"], "bearing_true_deg": true, "bearing_deg": theta,
                          "hint": hint, "prompt": build_prompt(hint, r["description"]), "status": KEPT})
-        schema = {"bearing_true_deg": pl.Float64, "bearing_deg": pl.Float64, "hint": pl.String, "prompt": pl.String}
-        return TaskResult(part(rows, schema), {"hints": _count(rows)})
+        return TaskResult(part(rows, SCHEMA), {"hints": dict(Counter(r["hint"] for r in rows))})
 
     def finalize(self, ctx: RunContext, tasks: list[Task], summaries: list[dict[str, Any]]) -> dict[str, Any]:
-        total: dict[str, int] = {}
+        total: Counter[str] = Counter()
         for s in summaries:
-            for h, n in s["hints"].items():
-                total[h] = total.get(h, 0) + n
+            total.update(s["hints"])
         return {"hints": dict(sorted(total.items()))}
-
-
-def _count(rows: list[dict[str, Any]]) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for r in rows:
-        out[r["hint"]] = out.get(r["hint"], 0) + 1
-    return out

@@ -1,17 +1,21 @@
 """ingest: discover and validate trajectories, join the 10 Hz logs to the image frames.
 
 One task per trajectory. Every image frame found (a tick with a PNG in any RGB folder) gets a
-row: kept, or quarantined with the input error. Pose-valid frames are the anchors the binning
-stage measures actions between, even when their own images are broken.
+row: kept, dropped or quarantined with the input error. Pose-valid frames are the trajectory's
+anchors: the last `land_frames` of them are terminal (they carry LAND). Every other frame's action
+spans exactly one image step: it is measured to the log pose IMAGE_EVERY ticks later (the next
+image frame's, or the log's own when that frame is missing); without such a pose the frame is
+dropped as `next_frame_gap`, so an action never silently spans two steps. The same pose gives the
+step yaw rate (the label's own turn) beside the IMU's instantaneous one.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from collections import Counter
 import math
 import os
+from collections import Counter
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -20,23 +24,29 @@ import numpy as np
 import polars as pl
 
 from aerialvla import traveluav as tu
+from aerialvla.actions import is_terminal, step_yaw_rate
 from aerialvla.errors import LayoutError
-from aerialvla.geometry import quat_norm, wrap_angle, yaw_of
-from aerialvla.trajectory import choose_description, difficulty as difficulty_of, path_length, snap_target
+from aerialvla.geometry import quat_norm, yaw_of
+from aerialvla.trajectory import choose_description, difficulty as difficulty_of, instantaneous_yaw_rates, path_length, snap_target
+from pipeline.atomic import write_parquet_atomic
 from pipeline.hashing import stable_hash
-from pipeline.runner import write_parquet_atomic
-from pipeline.stage import KEPT, QUARANTINED, RunContext, Stage, Task, TaskResult
+from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Task, TaskResult
+from stages.common import CurationStage
 from stages.sources import plan_sources
 
 FRONT, DOWN = "frontcamera", "downcamera"
+NEXT_FRAME_GAP = "next_frame_gap"
+TRAJECTORIES_FILE = "trajectories.parquet"
 
 SCHEMA: dict[str, pl.DataType] = {
     "traj_id": pl.String, "map": pl.String, "uuid": pl.String, "frame": pl.Int64, "frame_index": pl.Int32,
     "timestamp_s": pl.Float64, "pose_ok": pl.Boolean,
     "px": pl.Float64, "py": pl.Float64, "pz": pl.Float64,
-    "qx": pl.Float64, "qy": pl.Float64, "qz": pl.Float64, "qw": pl.Float64,
-    "yaw": pl.Float64, "yaw_rate": pl.Float64, "yaw_rate_source": pl.String,
-    "next_frame": pl.Int64, "anchors_after": pl.Int32, "front_png": pl.String, "down_png": pl.String,
+    "qx": pl.Float64, "qy": pl.Float64, "qz": pl.Float64, "qw": pl.Float64, "yaw": pl.Float64,
+    "frames_after": pl.Int32, "terminal": pl.Boolean,
+    "next_frame": pl.Int64, "next_px": pl.Float64, "next_py": pl.Float64, "next_pz": pl.Float64, "next_yaw": pl.Float64,
+    "yaw_rate_step": pl.Float64, "yaw_rate_imu": pl.Float64, "yaw_rate_imu_source": pl.String,
+    "front_png": pl.String, "down_png": pl.String,
     "target_x": pl.Float64, "target_y": pl.Float64, "target_z": pl.Float64,
     "object_name": pl.String, "description": pl.String, "description_index": pl.Int32,
     "gt_path_length_m": pl.Float64, "difficulty": pl.String, "split": pl.String,
@@ -58,34 +68,40 @@ class Quarantine(Exception):
         self.reason, self.detail = reason, detail
 
 
-def _dir_fingerprint(traj_dir: Path) -> str:
-    """Names, sizes and mtimes of everything in the trajectory folder (hashing contents of
-    480 GB on every run would cost more than the curation)."""
+def dir_fingerprint(traj_dir: str) -> str:
+    """Relative names, sizes and mtimes of every file in the trajectory folder (and each
+    symlink's target): hashing contents of 480 GB on every run would cost more than the curation,
+    and relative names let a moved source re-run nothing."""
     h = hashlib.sha256()
-    stack = [traj_dir]
+    stack = [""]
     while stack:
-        d = stack.pop()
+        rel = stack.pop()
         try:
-            entries = sorted(os.scandir(d), key=lambda e: e.name)
+            entries = sorted(os.scandir(os.path.join(traj_dir, rel) if rel else traj_dir), key=lambda e: e.name)
         except OSError:
-            h.update(b"unreadable:" + str(d).encode())
+            h.update(b"unreadable:" + rel.encode() + b"\n")
             continue
         for e in entries:
-            st = e.stat(follow_symlinks=False)
-            h.update(f"{e.path}|{st.st_size}|{st.st_mtime_ns}|{e.is_symlink()}\n".encode())
+            name = f"{rel}/{e.name}" if rel else e.name
             if e.is_dir(follow_symlinks=False):
-                stack.append(Path(e.path))
+                h.update(f"d|{name}\n".encode())
+                stack.append(name)
+                continue
+            st = e.stat(follow_symlinks=False)
+            link = os.readlink(e.path) if e.is_symlink() else ""
+            h.update(f"f|{name}|{st.st_size}|{st.st_mtime_ns}|{link}\n".encode())
     return h.hexdigest()
 
 
-class IngestStage(Stage):
+class IngestStage(CurationStage):
     name = "ingest"
     upstream = ()
     chainable = True
-    audit_columns = ("yaw_rate", "split")
+    audit_columns = ("map", "uuid", "split", "terminal", "yaw_rate_step", "yaw_rate_imu")
 
     def config(self, config: Mapping[str, Any]) -> dict[str, Any]:
-        return dict(config["ingest"]) | {"inputs": dict(config.get("inputs", {}))}
+        # which frames are terminal (and so never next_frame_gap) follows the preset's land_frames
+        return dict(config["ingest"]) | {"land_frames": config["binning"]["land_frames"]}
 
     def plan(self, ctx: RunContext) -> list[Task]:
         return plan_sources(ctx)
@@ -93,32 +109,31 @@ class IngestStage(Stage):
     def input_fingerprint(self, task: Task, ctx: RunContext) -> str:
         if task.payload.get("error"):  # nothing on disk to read
             return stable_hash(dict(task.payload))
-        return stable_hash([_dir_fingerprint(ctx.source_root / task.payload["rel"]), dict(task.payload)])
+        return stable_hash([dir_fingerprint(os.path.join(ctx.source_root, task.payload["rel"])), dict(task.payload)])
 
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         p = task.payload
         cfg = ctx.config["ingest"]
-        traj_dir = ctx.source_root / p["rel"]
+        land_frames = int(ctx.config["binning"]["land_frames"])
+        traj_dir = os.path.join(ctx.source_root, p["rel"])
         base = {"traj_id": task.key, "map": p["map"], "uuid": p["uuid"], "split": p["split"]}
         if p.get("error"):
-            rows: list[dict[str, Any]] = []
-            return TaskResult(_frame(rows), {"trajectory": base | _traj_fields(QUARANTINED, p["error"], p["error_detail"], 0, 0)})
+            return TaskResult(_frame([]), {"trajectory": base | _traj_fields(QUARANTINED, p["error"], p["error_detail"], 0, 0)})
         frames = _discover_frames(traj_dir)
         try:
-            if not tu.is_inside(ctx.source_root, traj_dir):
+            if not tu.is_inside(ctx.source_root, Path(traj_dir)):
                 raise Quarantine("path_escapes_root", f"{p['rel']} resolves outside the source root")
-            rows, traj = _ingest(traj_dir, ctx, task, frames, cfg)
+            rows, traj = _ingest(traj_dir, ctx, task, frames, cfg, land_frames)
         except Quarantine as q:
-            rows = [base | {"frame": t, "frame_index": i, "timestamp_s": t * cfg["log_period_s"], "pose_ok": False,
-                            "status": QUARANTINED, "reason": q.reason, "detail": q.detail} for i, t in enumerate(sorted(frames))]
+            rows = [{"frame": t, "frame_index": i, "timestamp_s": t * cfg["log_period_s"], "pose_ok": False,
+                     "status": QUARANTINED, "reason": q.reason, "detail": q.detail} for i, t in enumerate(sorted(frames))]
             traj = _traj_fields(QUARANTINED, q.reason, q.detail, len(rows), 0)
-        part = _frame([base | r for r in rows])
-        return TaskResult(part, {"trajectory": base | traj})
+        return TaskResult(_frame([base | r for r in rows]), {"trajectory": base | traj})
 
     def finalize(self, ctx: RunContext, tasks: list[Task], summaries: list[dict[str, Any]]) -> dict[str, Any]:
         rows = [s["trajectory"] for s in summaries]
         df = pl.DataFrame(rows, schema=TRAJECTORY_SCHEMA) if rows else pl.DataFrame(schema=TRAJECTORY_SCHEMA)
-        write_parquet_atomic(ctx.out_dir / "trajectories.parquet", df.sort("traj_id"))
+        write_parquet_atomic(ctx.out_dir / TRAJECTORIES_FILE, df.sort("traj_id"))
         statuses = df.get_column("status").to_list()
         return {"trajectories": {"found": len(rows), "kept": statuses.count(KEPT), "quarantined": statuses.count(QUARANTINED)}}
 
@@ -130,59 +145,60 @@ def _traj_fields(status: str, reason: str | None, detail: str | None, n: int, ke
 def _frame(rows: list[dict[str, Any]]) -> pl.DataFrame:
     if not rows:
         return pl.DataFrame(schema=SCHEMA)
-    return pl.DataFrame([{k: r.get(k) for k in SCHEMA} for r in rows], schema=SCHEMA).sort("frame")
+    return pl.DataFrame({k: [r.get(k) for r in rows] for k in SCHEMA}, schema=SCHEMA).sort("frame")
 
 
-def _discover_frames(traj_dir: Path) -> dict[int, dict[str, list[Path]]]:
+def _discover_frames(traj_dir: str) -> dict[int, dict[str, list[tu.TickFile]]]:
     """tick -> {camera: [files]} over the RGB folders (a tick is a frame if any view has it)."""
-    frames: dict[int, dict[str, list[Path]]] = {}
+    frames: dict[int, dict[str, list[tu.TickFile]]] = {}
     for cam in tu.CAMERAS:
-        for tick, files in tu.list_ticks(traj_dir / cam, ".png").items():
+        for tick, files in tu.scan_ticks(os.path.join(traj_dir, cam), ".png").items():
             frames.setdefault(tick, {})[cam] = files
     return frames
 
 
-def _check_image(path: Path, root: Path, size: tuple[int, int]) -> tuple[str, str] | None:
+def _check_image(f: tu.TickFile, cam: str, root: Path, size: tuple[int, int]) -> tuple[str, str] | None:
     """(reason, detail) when an RGB view cannot be used, from its header alone."""
-    if tu.leaves_root(root, path):
-        return "path_escapes_root", f"{path.name} in {path.parent.name}/ resolves outside the source root"
+    where = f"{cam}/{f.name}"
+    if tu.leaves_root(root, f.path, is_link=f.is_link):
+        return "path_escapes_root", f"{f.name} in {cam}/ resolves outside the source root"
     try:
-        h = tu.read_png_header(path)
+        h = tu.read_png_header(f.path)
     except LayoutError as e:
-        return "bad_image", f"{path.parent.name}/{path.name}: {e}"
+        return "bad_image", f"{where}: {e}"
     except OSError as e:
-        return "bad_image", f"{path.parent.name}/{path.name}: {e.strerror}"
+        return "bad_image", f"{where}: {e.strerror}"
     if (h.width, h.height) != size:
-        return "image_size", f"{path.parent.name}/{path.name} is {h.width}x{h.height}, expected {size[0]}x{size[1]}"
+        return "image_size", f"{where} is {h.width}x{h.height}, expected {size[0]}x{size[1]}"
     if h.channels != 3 or h.bit_depth != 8:
-        return "image_channels", f"{path.parent.name}/{path.name} has {h.channels} channel(s) at {h.bit_depth} bit, expected 3 at 8"
+        return "image_channels", f"{where} has {h.channels} channel(s) at {h.bit_depth} bit, expected 3 at 8"
     return None
 
 
-def _read_logs(traj_dir: Path, root: Path) -> tuple[dict[int, tu.LogTick], dict[int, tuple[str, str]]]:
+def _read_logs(traj_dir: str, root: Path) -> tuple[dict[int, tu.LogTick], dict[int, tuple[str, str]]]:
     """Parsed log ticks, and per-tick errors (reason, detail) for the ones that cannot be used."""
     good: dict[int, tu.LogTick] = {}
     bad: dict[int, tuple[str, str]] = {}
-    for tick, files in sorted(tu.list_ticks(traj_dir / tu.LOG_DIR, ".json").items()):
+    for tick, files in sorted(tu.scan_ticks(os.path.join(traj_dir, tu.LOG_DIR), ".json").items()):
         if len(files) > 1:
             bad[tick] = ("duplicate_frame", f"log tick {tick} has {len(files)} files: {sorted(f.name for f in files)}")
             continue
-        path = files[0]
-        if tu.leaves_root(root, path):
-            bad[tick] = ("path_escapes_root", f"log/{path.name} resolves outside the source root")
+        f = files[0]
+        if tu.leaves_root(root, f.path, is_link=f.is_link):
+            bad[tick] = ("path_escapes_root", f"log/{f.name} resolves outside the source root")
             continue
         try:
-            rec = tu.read_json(path)
+            rec = tu.read_json(f.path)
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            bad[tick] = ("log_unparsable", f"log/{path.name}: {e}")
+            bad[tick] = ("log_unparsable", f"log/{f.name}: {e}")
             continue
         except OSError as e:
-            bad[tick] = ("log_unparsable", f"log/{path.name}: {e.strerror}")
+            bad[tick] = ("log_unparsable", f"log/{f.name}: {e.strerror}")
             continue
         try:
             good[tick] = tu.parse_log_record(tick, rec)
         except LayoutError as e:
-            bad[tick] = ("log_fields", f"log/{path.name}: {e}")
+            bad[tick] = ("log_fields", f"log/{f.name}: {e}")
     # The 'frame' field must name the tick of its file, and timestamps must increase with it.
     prev_ts: int | None = None
     for tick in sorted(good):
@@ -213,31 +229,16 @@ def _pose_error(lt: tu.LogTick, tol: float) -> tuple[str, str] | None:
     return None
 
 
-def _yaw_rates(poses: dict[int, tu.LogTick], dt: float) -> dict[int, tuple[float, str]]:
-    """IMU angular velocity z where present; else a central difference of successive yaws."""
-    ticks = sorted(poses)
-    yaws = {t: yaw_of(poses[t].orientation) for t in ticks}
-    out: dict[int, tuple[float, str]] = {}
-    for i, t in enumerate(ticks):
-        w = poses[t].imu_angular_velocity
-        if w is not None and math.isfinite(w[2]):
-            out[t] = (float(w[2]), "imu")
-            continue
-        a = ticks[i - 1] if i > 0 else t
-        b = ticks[i + 1] if i + 1 < len(ticks) else t
-        out[t] = (float(wrap_angle(yaws[b] - yaws[a])) / ((b - a) * dt), "orientation") if b != a else (0.0, "none")
-    return out
-
-
-def _ingest(traj_dir: Path, ctx: RunContext, task: Task, frames: dict[int, dict[str, list[Path]]],
-            cfg: Mapping[str, Any]) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[str, list[tu.TickFile]]],
+            cfg: Mapping[str, Any], land_frames: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     p = task.payload
+    folder = Path(traj_dir)
     try:
-        object_name, target = tu.read_mark_target(traj_dir)
+        object_name, target = tu.read_mark_target(folder)
     except LayoutError as e:
         raise Quarantine("missing_target", str(e)) from None
     try:
-        descriptions = tu.read_descriptions(traj_dir)
+        descriptions = tu.read_descriptions(folder)
     except LayoutError as e:
         raise Quarantine("no_description", str(e)) from None
     if not frames:
@@ -245,38 +246,52 @@ def _ingest(traj_dir: Path, ctx: RunContext, task: Task, frames: dict[int, dict[
     target = snap_target(target, p.get("spawn_points") or [])
     d_index = choose_description(descriptions, cfg["description_seed"], task.key)
     dt = float(cfg["log_period_s"])
+    step_s = tu.image_step_s(dt)
     size = tuple(cfg["image_size"])
     tol = float(cfg["quaternion_tolerance"])
 
     logs, log_errors = _read_logs(traj_dir, ctx.source_root)
-    poses = {t: lt for t, lt in logs.items() if _pose_error(lt, tol) is None}
+    pose_errors = {t: e for t, lt in logs.items() if (e := _pose_error(lt, tol)) is not None}
+    poses = {t: lt for t, lt in logs.items() if t not in pose_errors}
     path_ticks = sorted(poses)
     gt_len = path_length([poses[t].position for t in path_ticks])
     difficulty = difficulty_of(gt_len, cfg["easy_max_path_m"])
-    rates = _yaw_rates(poses, dt)
-    missing_cams = [c for c in (FRONT, DOWN) if not (traj_dir / c).is_dir()]
+    yaws = {t: yaw_of(poses[t].orientation) for t in path_ticks}
+    imu = instantaneous_yaw_rates(path_ticks, [yaws[t] for t in path_ticks],
+                                  [None if (w := poses[t].imu_angular_velocity) is None else w[2] for t in path_ticks], dt)
+    rates = dict(zip(path_ticks, imu))
+    missing_cams = [c for c in (FRONT, DOWN) if not os.path.isdir(os.path.join(traj_dir, c))]
 
     rows: list[dict[str, Any]] = []
     for index, tick in enumerate(sorted(frames)):
         views = frames[tick]
         row: dict[str, Any] = {"frame": tick, "frame_index": index, "timestamp_s": tick * dt, "pose_ok": False}
-        lt = logs.get(tick)
-        error = log_errors.get(tick) or (None if lt is None else _pose_error(lt, tol))
+        lt = poses.get(tick)
+        error = log_errors.get(tick) or pose_errors.get(tick)
         if lt is None and error is None:
             error = ("log_missing", f"log/{tick:06d}.json is missing")
-        if error is None:
-            row |= _pose_columns(lt, rates[tick])
+        if lt is not None:
+            row |= _pose_columns(lt, yaws[tick], rates[tick])
         if error is None:
             error = _view_error(views, tick, missing_cams, ctx.source_root, size)  # type: ignore[arg-type]
         row |= _view_files(views)
         row |= {"status": KEPT if error is None else QUARANTINED, "reason": error and error[0], "detail": error and error[1]}
         rows.append(row)
 
-    # Anchors: pose-valid image frames, in order; actions run from each to the next.
+    # Anchors: pose-valid image frames, in order; the last land_frames of them are terminal.
     anchors = [r for r in rows if r["pose_ok"]]
     for i, r in enumerate(anchors):
-        r["next_frame"] = anchors[i + 1]["frame"] if i + 1 < len(anchors) else None
-        r["anchors_after"] = len(anchors) - 1 - i
+        r["frames_after"] = after = len(anchors) - 1 - i
+        r["terminal"] = is_terminal(after, land_frames)
+        t1 = r["frame"] + tu.IMAGE_EVERY
+        nxt = poses.get(t1)
+        if nxt is not None:
+            r |= {"next_frame": t1, "next_px": nxt.position[0], "next_py": nxt.position[1], "next_pz": nxt.position[2],
+                  "next_yaw": yaws[t1], "yaw_rate_step": step_yaw_rate(r["yaw"], yaws[t1], step_s)}
+        elif not r["terminal"] and r["status"] == KEPT:
+            why = log_errors.get(t1) or pose_errors.get(t1) or ("log_missing", f"log/{t1:06d}.json is missing")
+            r |= {"status": DROPPED, "reason": NEXT_FRAME_GAP,
+                  "detail": f"no pose one image step later (tick {t1}) to measure the action to: {why[1]}"}
     kept = [r for r in rows if r["status"] == KEPT]
     usable = len(kept)
     if len(kept) < 2:
@@ -292,20 +307,20 @@ def _ingest(traj_dir: Path, ctx: RunContext, task: Task, frames: dict[int, dict[
         causes = Counter(r["reason"] for r in rows)
         if usable == 0 and causes:  # nothing usable at all: name the input error, not its consequence
             reason = min(causes, key=lambda c: (-causes[c], c))
-            detail = "every image frame is quarantined: " + ", ".join(f"{c} {n}" for c, n in sorted(causes.items()))
+            detail = "every image frame is quarantined or dropped: " + ", ".join(f"{c} {n}" for c, n in sorted(causes.items()))
     traj = _traj_fields(status, reason, detail, len(rows), len(kept),
                         difficulty=difficulty, gt_path_length_m=gt_len, object_name=object_name, description=descriptions[d_index])
     return rows, traj
 
 
-def _pose_columns(lt: tu.LogTick, rate: tuple[float, str]) -> dict[str, Any]:
+def _pose_columns(lt: tu.LogTick, yaw: float, rate: tuple[float, str]) -> dict[str, Any]:
     x, y, z = lt.position
     q = np.asarray(lt.orientation) / quat_norm(lt.orientation)
-    return {"pose_ok": True, "px": x, "py": y, "pz": z, "qx": q[0], "qy": q[1], "qz": q[2], "qw": q[3],
-            "yaw": yaw_of(q), "yaw_rate": rate[0], "yaw_rate_source": rate[1]}
+    return {"pose_ok": True, "px": x, "py": y, "pz": z, "qx": float(q[0]), "qy": float(q[1]), "qz": float(q[2]),
+            "qw": float(q[3]), "yaw": yaw, "yaw_rate_imu": rate[0], "yaw_rate_imu_source": rate[1]}
 
 
-def _view_error(views: dict[str, list[Path]], tick: int, missing_cams: list[str], root: Path,
+def _view_error(views: dict[str, list[tu.TickFile]], tick: int, missing_cams: list[str], root: Path,
                 size: tuple[int, int]) -> tuple[str, str] | None:
     if missing_cams:
         return "missing_camera", f"{', '.join(c + '/' for c in missing_cams)} folder is missing"
@@ -315,12 +330,12 @@ def _view_error(views: dict[str, list[Path]], tick: int, missing_cams: list[str]
             return "missing_image", f"{cam}/{tick:06d}.png is missing"
         if len(files) > 1:
             return "duplicate_frame", f"{cam}/ has {len(files)} files for tick {tick}: {sorted(f.name for f in files)}"
-        err = _check_image(files[0], root, size)
+        err = _check_image(files[0], cam, root, size)
         if err:
             return err
     return None
 
 
-def _view_files(views: dict[str, list[Path]]) -> dict[str, str]:
+def _view_files(views: dict[str, list[tu.TickFile]]) -> dict[str, str]:
     """Relative names of the two views the mosaic reads (the file found, whatever its padding)."""
     return {f"{cam[:-6]}_png": f"{cam}/{views[cam][0].name}" for cam in (FRONT, DOWN) if len(views.get(cam, [])) == 1}

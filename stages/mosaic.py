@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import polars as pl
@@ -19,21 +20,24 @@ class MosaicStage(TrajectoryStage):
 
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         cfg = ctx.config["mosaic"]
+        size, mode, quality = cfg["size"], cfg["mode"], cfg["quality"]
         frames = kept(ctx, "ingest", task.id, ["front_png", "down_png"])
-        traj_dir = ctx.source_root / task.payload["rel"]
+        traj_dir = os.path.join(ctx.source_root, task.payload["rel"])
         rows: list[dict[str, Any]] = []
-        for r in frames.iter_rows(named=True):
-            row: dict[str, Any] = {"traj_id": r["traj_id"], "frame": r["frame"]}
+        for traj_id, frame, front, down in frames.select("traj_id", "frame", "front_png", "down_png").iter_rows():
+            row: dict[str, Any] = {"traj_id": traj_id, "frame": frame}
             views = []
-            for name in (r["front_png"], r["down_png"]):
+            for name in (front, down):
                 try:
-                    # cv2 decodes to BGR and encodes from BGR: no channel swap is needed on this path.
-                    views.append(decode_png((traj_dir / name).read_bytes()))
+                    with open(os.path.join(traj_dir, name), "rb") as f:
+                        # RGB as stored: the mosaic only resizes, the JPEG encoder is told the order
+                        views.append(decode_png(f.read(), channels="rgb"))
                 except (LayoutError, OSError) as e:
-                    rows.append(row | {"status": QUARANTINED, "reason": "decode_failed", "detail": f"{name}: {e}"})
+                    why = e.strerror if isinstance(e, OSError) else e  # an OSError's text holds the absolute path
+                    rows.append(row | {"status": QUARANTINED, "reason": "decode_failed", "detail": f"{name}: {why}"})
                     break
             if len(views) < 2:
                 continue
-            jpeg = mosaic_jpeg(views[0], views[1], size=cfg["size"], mode=cfg["mode"], quality=cfg["quality"])
+            jpeg = mosaic_jpeg(views[0], views[1], size=size, mode=mode, quality=quality, channels="rgb")
             rows.append(row | {"mosaic": jpeg, "status": KEPT})
         return TaskResult(part(rows, {"mosaic": pl.Binary}))

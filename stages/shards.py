@@ -16,25 +16,16 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from aerialvla.shard_schema import METADATA_KEY, SCHEMA_VERSION, SHARD_SCHEMA
+from aerialvla.shard_schema import METADATA_KEY, SHARD_SCHEMA, content_config, shard_metadata
 from pipeline.atomic import write_atomic
-from pipeline.hashing import stable_hash, task_id
-from pipeline.runner import file_record, part_sha256
-from pipeline.stage import KEPT, RunContext, Stage, Task, TaskResult
-from stages.common import kept
+from pipeline.hashing import file_record, stable_hash, task_id
+from pipeline.parts import part_sha256
+from pipeline.stage import KEPT, RunContext, Task, TaskResult
+from stages import STAGE_ORDER
+from stages.common import CurationStage, kept
 from stages.sources import plan_sources
 
-READS = ("ingest", "mosaic", "hints", "geofilter", "binning")
-
-
-def content_config(config: Mapping[str, Any]) -> dict[str, Any]:
-    """The config without where the inputs live: the same data curated from another folder
-    must give the same shard bytes."""
-    return {k: v for k, v in config.items() if k != "inputs"}
-
-
-def shard_metadata(config: Mapping[str, Any]) -> dict[str, Any]:
-    return {"preset": config["preset"], "config_hash": stable_hash(content_config(config)), "schema_version": SCHEMA_VERSION}
+READS = STAGE_ORDER[: STAGE_ORDER.index("shards")]  # every per-trajectory stage before this one
 
 
 def shard_name(index: int) -> str:
@@ -64,7 +55,7 @@ def load_rows(ctx: RunContext, tid: str, frames: set[int] | None = None) -> pl.D
     )
 
 
-class ShardsStage(Stage):
+class ShardsStage(CurationStage):
     name = "shards"
     upstream = READS
     audit_columns = ("shard",)
@@ -77,10 +68,12 @@ class ShardsStage(Stage):
         for t in plan_sources(ctx):
             if t.payload.get("error"):
                 continue
-            df = kept(ctx, "binning", t.id, []).join(
-                ctx.read_part("ingest", t.id, ["traj_id", "frame", "split"]), on=["traj_id", "frame"], how="left")
-            if df.height:
-                per_split.setdefault(df["split"][0], []).append((t.id, t.key, sorted(df["frame"].to_list())))
+            side = ctx.read_sidecar("binning", t.id)
+            if side is None:
+                continue  # the binning stage did not complete: the runner says so (StageOrderError)
+            frames = side["summary"]["frames"]
+            if frames:
+                per_split.setdefault(t.payload["split"], []).append((t.id, t.key, sorted(frames)))
         n = int(ctx.config["shards"]["frames_per_shard"])
         mcap = bool(ctx.config["shards"]["mcap"])
         tasks = []
@@ -104,7 +97,7 @@ class ShardsStage(Stage):
         return [ctx.out_dir / task.payload[fmt] for fmt in ("parquet", "mcap") if task.payload.get(fmt)]
 
     def input_fingerprint(self, task: Task, ctx: RunContext) -> str:
-        parts = [part_sha256(ctx, s, seg[0]) for seg in task.payload["segments"] for s in READS]
+        parts = [part_sha256(ctx.out_dir, s, seg[0]) for seg in task.payload["segments"] for s in READS]
         return stable_hash([parts, dict(task.payload)])
 
     def run(self, task: Task, ctx: RunContext) -> TaskResult:

@@ -7,6 +7,7 @@ silently.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -30,13 +31,34 @@ def resolve_splits(names: dict[str, list[str]]) -> dict[str, str]:
     return out
 
 
+_tables: dict[tuple[Any, ...], tuple[dict[str, list[str]], dict[str, list[tuple[float, float, float]]]]] = {}
+
+
+def _stat(path: Path) -> tuple[int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_mtime_ns, st.st_size
+
+
+def _read_tables(splits_dir: Path, spawn_areas: Path | None) -> tuple[dict[str, list[str]], dict[str, list[tuple[float, float, float]]]]:
+    """Split names and spawn points, parsed once per process while the files are unchanged (every
+    stage plans from them, and the benchmark's split files list 420k frames)."""
+    key = (str(splits_dir), *(_stat(splits_dir / f) for f in tu.SPLIT_FILES.values()),
+           str(spawn_areas), spawn_areas and _stat(spawn_areas))
+    if key not in _tables:
+        _tables.clear()
+        _tables[key] = (tu.read_split_files(splits_dir), tu.read_spawn_areas(spawn_areas) if spawn_areas else {})
+    return _tables[key]
+
+
 def plan_sources(ctx: RunContext) -> list[Task]:
-    inputs: dict[str, Any] = dict(ctx.config.get("inputs", {}))
     root = ctx.source_root
-    splits_dir = Path(inputs["splits_dir"]) if inputs.get("splits_dir") else root
-    split_names = tu.read_split_files(splits_dir)
+    splits_dir = Path(ctx.inputs["splits_dir"]) if ctx.inputs.get("splits_dir") else root
+    spawn_file = ctx.inputs.get("spawn_areas")
+    split_names, spawn = _read_tables(splits_dir, Path(spawn_file) if spawn_file else None)
     split_of = resolve_splits(split_names)
-    spawn = tu.read_spawn_areas(Path(inputs["spawn_areas"])) if inputs.get("spawn_areas") else {}
 
     tasks: list[Task] = []
     found: set[str] = set()

@@ -20,21 +20,26 @@ import pytest
 from factory import test_config
 
 from aerialvla.config import resolve
+from aerialvla.run_manifest import header
 from aerialvla.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
 from pipeline.run import RunReport, run_pipeline
 from pipeline.stage import RunContext
-from stages import STAGE_NAMES, STAGES
+from stages import STAGE_ORDER, all_stages
 
-CODE_VERSION = "test"
 
 
 def run_config(overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The factory's small-view config plus `overrides`, resolved as the CLI resolves it."""
     cfg = resolve(test_config(**dict(overrides or {})))
     cfg["name"] = "test"
-    cfg["inputs"] = {}
     return cfg
+
+
+def run_header(src: Path, cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The manifest header the CLI writes, for a source given by its folder name."""
+    return header(name=cfg["name"], source=src.name, license=cfg["dataset"]["license"], splits=None, spawn_areas=None,
+                  config=cfg)
 
 
 @dataclass
@@ -88,7 +93,7 @@ class Run:
         ledger = self.ledger
         assert ledger.select(pl.struct("traj_id", "frame").is_unique().all()).item()
         prev_kept = None
-        for name in STAGE_NAMES:
+        for name in STAGE_ORDER:
             c = m["stages"][name]["counts"]
             assert c["in"] == c["kept"] + sum(c["dropped"].values()) + sum(c["quarantined"].values()), (name, c)
             if prev_kept is not None:
@@ -100,7 +105,7 @@ class Run:
                 assert dict(got) == c[status], (name, status, dict(got), c[status])
         status = Counter(ledger.get_column("status").to_list())
         t = m["totals"]
-        assert ledger.height == t["frames_in"] == m["stages"]["ingest"]["counts"]["in"]
+        assert ledger.height == t["in"] == m["stages"]["ingest"]["counts"]["in"]
         assert (status["kept"], status["dropped"], status["quarantined"]) == (t["kept"], t["dropped"], t["quarantined"])
         assert t["kept"] == prev_kept
         assert set(ledger.filter(pl.col("status") == "kept").get_column("stage").to_list()) <= {"shards"}
@@ -110,8 +115,9 @@ class Run:
 
 def execute(src: Path, out: Path, config: Mapping[str, Any] | None = None, *, workers: int = 1) -> Run:
     """Run every stage on `src` into `out` (a rerun on the same folders resumes)."""
-    ctx = RunContext(out, src, run_config(config), CODE_VERSION)
-    report = run_pipeline(STAGES, ctx, workers=workers, progress=False)
+    cfg = run_config(config)
+    ctx = RunContext(out, src, cfg)
+    report = run_pipeline(all_stages(), ctx, workers=workers, progress=False, header=run_header(src, cfg))
     return Run(src, out, ctx, report)
 
 

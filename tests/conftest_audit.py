@@ -53,6 +53,16 @@ _B = [
 ]
 # candidate frames: (traj, frame) -> (side, min depth m); the depth PNG holds this minimum in the region
 CANDIDATES = {(TRAJ_A, 20): ("right", 35.3), (TRAJ_A, 25): ("right", 12.5), (TRAJ_B, 10): ("left", 48.2)}
+# the filter's explanation of each candidate, as the geofilter stage writes it into the ledger
+EXPLANATIONS = {
+    (TRAJ_A, 20): "DROP lateral_clear: |bearing| 74.2 > 60 deg, |step yaw rate| 0.0100 <= 0.1282 rad/s, "
+                  "min right depth 35.30 m > 20 m",
+    (TRAJ_A, 25): "KEEP evasion: |bearing| 81.0 > 60 deg, |step yaw rate| 0.0200 <= 0.1282 rad/s, "
+                  "min right depth 12.50 m <= 20 m",
+    (TRAJ_B, 10): "DROP lateral_clear: |bearing| 95.5 > 60 deg, |step yaw rate| 0.0300 <= 0.1282 rad/s, "
+                  "min left depth 48.20 m > 20 m",
+}
+TERMINAL = {(TRAJ_A, 45), (TRAJ_B, 25)}
 SPLIT = {TRAJ_A: ("train", "easy", 180.0), TRAJ_B: ("test_seen", "hard", 310.5), TRAJ_C: ("train", "hard", None)}
 
 
@@ -62,12 +72,15 @@ def _ledger_rows() -> list[dict[str, Any]]:
         for frame, status, bearing, hint, yaw_rate in frames:
             cand = CANDIDATES.get((traj, frame))
             quarantined = status == "quarantined"
+            explanation = None if quarantined else EXPLANATIONS.get((traj, frame), "not a candidate")
             rows.append({
                 "traj_id": traj, "frame": frame, "status": status,
                 "stage": {"kept": "shards", "dropped": "geofilter", "quarantined": "mosaic"}[status],
                 "reason": {"kept": None, "dropped": "lateral_clear", "quarantined": "decode_failed"}[status],
-                "detail": "PNG cannot be decoded (truncated or corrupt)" if quarantined else None,
-                "bearing_deg": bearing, "hint": hint, "yaw_rate": yaw_rate,
+                "detail": "PNG cannot be decoded (truncated or corrupt)" if quarantined else (
+                    explanation if status == "dropped" else None),
+                "terminal": (traj, frame) in TERMINAL, "yaw_rate_step": yaw_rate, "yaw_rate_imu": yaw_rate,
+                "bearing_deg": bearing, "hint": hint, "yaw_rate": yaw_rate, "explanation": explanation,
                 "candidate": None if quarantined else cand is not None,
                 "side": cand[0] if cand else None, "min_lateral_depth_m": cand[1] if cand else None,
                 "evasion": None if quarantined else (cand is not None and status == "kept"),
@@ -77,6 +90,7 @@ def _ledger_rows() -> list[dict[str, Any]]:
     for frame in (0, 5):
         rows.append({"traj_id": TRAJ_C, "frame": frame, "status": "quarantined", "stage": "ingest",
                      "reason": "log_missing", "detail": "log/000000.json missing", "bearing_deg": None, "hint": None,
+                     "terminal": None, "yaw_rate_step": None, "yaw_rate_imu": None, "explanation": None,
                      "yaw_rate": None, "candidate": None, "side": None, "min_lateral_depth_m": None,
                      "evasion": None, "split": "train", "shard": None})
     for r in rows:
@@ -86,9 +100,10 @@ def _ledger_rows() -> list[dict[str, Any]]:
 
 LEDGER_SCHEMA = {
     "traj_id": pl.String, "map": pl.String, "uuid": pl.String, "frame": pl.Int64, "status": pl.String,
-    "stage": pl.String, "reason": pl.String, "detail": pl.String, "bearing_deg": pl.Float64, "hint": pl.String,
+    "stage": pl.String, "reason": pl.String, "detail": pl.String, "terminal": pl.Boolean, "yaw_rate_step": pl.Float64,
+    "yaw_rate_imu": pl.Float64, "bearing_deg": pl.Float64, "hint": pl.String,
     "yaw_rate": pl.Float64, "candidate": pl.Boolean, "side": pl.String, "min_lateral_depth_m": pl.Float64,
-    "evasion": pl.Boolean, "split": pl.String, "shard": pl.String,
+    "evasion": pl.Boolean, "explanation": pl.String, "split": pl.String, "shard": pl.String,
 }
 
 
@@ -179,20 +194,23 @@ def make_run(root: Path) -> Path:
             shards.append({"path": rel, "format": fmt, "split": split, "rows": part.height,
                            "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)})
 
-    config = resolve({"name": "TravelUAV-test", "geofilter": {"region": REGION}})
+    config = resolve({"name": "TravelUAV-test", "dataset": {"license": "cc-by-4.0"}, "geofilter": {"region": REGION}})
 
     def stage(n_in: int, kept_n: int, dropped: dict[str, int] | None = None,
               quarantined: dict[str, int] | None = None) -> dict[str, Any]:
         return {"counts": {"in": n_in, "kept": kept_n, "dropped": dropped or {}, "quarantined": quarantined or {}},
-                "config_hash": "c0ffee", "input_hash": "f00d", "code_version": "abc123def4567890"}
+                "config_hash": "c0ffee", "input_hash": "f00d", "code_fingerprint": "abc123def4567890"}
 
     bins = {ax: [0] * 99 for ax in ("dx", "dz", "dpsi")}
     bins["dx"][19], bins["dx"][0] = 10, 3
     bins["dz"][49], bins["dz"][50] = 12, 1
     bins["dpsi"][49], bins["dpsi"][52], bins["dpsi"][45] = 11, 1, 1
     manifest = {
-        "toolkit": {"name": "aerialvla-data", "version": "0.1.0", "code_version": "abc123def4567890"},
-        "dataset": {"name": "TravelUAV-test", "source": str(source)},
+        "manifest_version": 2,
+        "toolkit": {"name": "aerialvla-data", "version": "0.1.0"}, "code_fingerprint": "abc123def4567890",
+        "dataset": {"name": "TravelUAV-test", "source": "source", "license": "cc-by-4.0", "splits": None,
+                    "spawn_areas": None},
+        "stage_order": ["ingest", "mosaic", "hints", "geofilter", "binning", "shards"],
         "preset": "paper", "config": config, "config_hash": "9f86d081884c7d65",
         "stages": {
             "ingest": stage(18, 16, quarantined={"log_missing": 2}),
@@ -202,19 +220,21 @@ def make_run(root: Path) -> Path:
             "binning": stage(13, 13),
             "shards": stage(13, 13),
         },
-        "totals": {"frames_in": 18, "kept": 13, "dropped": 2, "quarantined": 3, "trajectories": 3},
+        "totals": {"in": 18, "kept": 13, "dropped": 2, "quarantined": 3, "trajectories": 3},
+        "trajectories": {"found": 3, "kept": 2, "quarantined": 1},
         # frames leaving the hints stage (15), as the hints stage counts them; the kept ones are in the ledger
         "hints": {"straight ahead": 2, "forward-right": 3, "to your right": 3, "to your right rear": 2,
                   "forward-left": 1, "to your left": 3, "": 1},
         "bins": bins,
         "clips": {"dx": {"low": 0, "high": 1}, "dz": {"low": 0, "high": 0}, "dpsi": {"low": 0, "high": 0}},
         "geofilter": {"candidates": 3, "dropped": 2, "evasions": 1, "drop_percent_of_input": 100 * 2 / 18,
+                      "yaw_rate_source": "step",
                       "yaw_rate_eps_rad_s": config["geofilter"]["yaw_rate_eps_rad_s"],
                       "yaw_rate_eps_source": config["geofilter"]["yaw_rate_eps_source"], "depth_threshold_m": 20.0,
                       "bearing_threshold_deg": 60.0, "region": REGION},
-        "land_frames": 2,
+        "land_count": 2,
         "shards": shards,
-        "splits": {"train": {"shards": 1, "frames": 8}, "test_seen": {"shards": 1, "frames": 5}},
+        "splits": {"train": {"trajectories": 1, "frames": 8}, "test_seen": {"trajectories": 1, "frames": 5}},
     }
     (run / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return run

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from aerialvla.actions import (PRESETS, action_text, body_offsets, dequantize, parse_action_text, quantize,
-                               zero_bins)
+from aerialvla.actions import (PRESETS, action_text, body_offsets, dequantize, is_terminal, parse_action_text, quantize,
+                               step_yaw_rate, zero_bins)
 
 
 def test_zero_action_is_00_49_49_for_both_presets() -> None:
@@ -25,9 +25,35 @@ def test_truncating_quantizer_exact_values() -> None:
 
 
 def test_dequantize_is_bin_over_98_of_the_range() -> None:
+    # hand values: 76/98*5 m, 58/98*10-5 = 90/98 m, 54/98*2pi-pi = 10pi/98 rad, each within one float
+    # step of the axis range
     v = dequantize([76, 58, 54], PRESETS["paper"])
-    assert v.tolist() == pytest.approx([76 / 98 * 5, 58 / 98 * 10 - 5, 54 / 98 * 2 * math.pi - math.pi])
-    assert quantize(dequantize([76, 58, 54], PRESETS["aerovla"]) + 1e-9, PRESETS["aerovla"])[0].tolist() == [76, 58, 54]
+    expected = np.array([380 / 98, 90 / 98, 10 * math.pi / 98])
+    assert (np.abs(v - expected) <= np.spacing(np.array([5.0, 10.0, 2 * math.pi]))).all()
+    assert dequantize([0, 0, 0], PRESETS["aerovla"]).tolist() == [0.0, -5.0, -1.1]
+    assert dequantize([98, 98, 98], PRESETS["aerovla"]).tolist() == [5.0, 5.0, 1.1]
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_every_bin_round_trips_exactly(name: str) -> None:
+    """quantize(dequantize(b)) == b for all 99 bins of every axis: no tolerance. The plain formula
+    lands one float below the bin's edge for about one bin in six (bin 1 of dx, 1/98*5 m, truncates to
+    bin 0)."""
+    space = PRESETS[name]
+    bins = np.repeat(np.arange(99)[:, None], 3, axis=1)
+    assert quantize(dequantize(bins, space), space)[0].tolist() == bins.tolist()
+    assert quantize([[1 / 98 * 5, 0.0, 0.0]], PRESETS["paper"])[0].tolist() == [[0, 49, 49]]
+
+
+def test_step_yaw_rate_is_the_wrapped_yaw_change_over_the_step() -> None:
+    assert step_yaw_rate(0.1, 0.3, 0.5) == pytest.approx(0.4)
+    assert step_yaw_rate(3.1, -3.1, 0.5) == pytest.approx((2 * math.pi - 6.2) / 0.5)  # across +-pi: a small right turn
+    assert step_yaw_rate(1.0, 1.0, 0.5) == 0.0
+
+
+def test_terminal_is_the_last_land_frames() -> None:
+    assert [is_terminal(after, PRESETS["paper"].land_frames) for after in (0, 1, 2)] == [True, False, False]
+    assert [is_terminal(after, PRESETS["aerovla"].land_frames) for after in (0, 1, 2)] == [True, True, False]
 
 
 def test_body_offsets_in_heading_frame_ned() -> None:

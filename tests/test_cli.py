@@ -26,8 +26,8 @@ def invoke(*args: str):
 
 def dataset(root: Path) -> None:
     write_trajectory(root, "MapA", "ahead")  # kept
-    write_trajectory(root, "MapA", "clear", target=(5.0, 80.0, 0.0))  # 6 dropped lateral_clear
-    write_trajectory(root, "MapA", "near", target=(5.0, -80.0, 0.0), left_depth_m=10.0)  # 6 evasions
+    write_trajectory(root, "MapA", "clear", target=(5.0, 80.0, 0.0))  # 5 dropped lateral_clear, its LAND frame kept
+    write_trajectory(root, "MapA", "near", target=(5.0, -80.0, 0.0), left_depth_m=10.0)  # 5 evasions
     broken = write_trajectory(root, "MapB", "broken")
     (broken / "frontcamera" / "000010.png").write_bytes(b"")  # 1 quarantined (bad_image)
 
@@ -56,16 +56,18 @@ def test_curate_exits_0_and_prints_the_totals(curated) -> None:
     r = curated["result"]
     assert r.exit_code == 0, r.output
     lines = r.stderr.splitlines()
-    assert "frames in 24: kept 17, dropped 6 (geofilter 25.00% of input, 6 evasions kept), quarantined 1" in lines
-    assert lines[0] == f"curating {curated['src']} -> {curated['out']} (preset paper, 1 worker(s))"
+    assert "frames in 24: kept 18, dropped 5 (geofilter 20.83% of input, 5 evasions kept), quarantined 1" in lines
+    # the source as given (an absolute path here): only its name is recorded
+    assert lines[0] == f"curating flights -> {curated['out']} (preset paper, 1 worker(s))"
     assert [ln.split()[0] for ln in lines[1:7]] == ["ingest", "mosaic", "hints", "geofilter", "binning", "shards"]
-    assert "out: bad_image 1" in lines[1] and "out: lateral_clear 6" in lines[4]
+    assert "out: bad_image 1" in lines[1] and "out: lateral_clear 5" in lines[4]
     assert lines[-1].startswith(f"shards: 6 files in {curated['out'] / 'shards'}; ledger {curated['out'] / 'ledger.parquet'}; data card ")
     assert (curated["cards"] / "flights" / "README.md").is_file()
     manifest = json.loads((curated["out"] / "manifest.json").read_text())
-    assert manifest["dataset"] == {"name": "flights", "source": str(curated["src"])}
+    assert manifest["dataset"] == {"name": "flights", "source": "flights", "license": "unknown", "splits": None,
+                                   "spawn_areas": None}
     t = manifest["totals"]
-    assert (t["frames_in"], t["kept"], t["dropped"], t["quarantined"]) == (24, 17, 6, 1)
+    assert (t["in"], t["kept"], t["dropped"], t["quarantined"]) == (24, 18, 5, 1)
 
 
 def test_curate_again_skips_everything(curated) -> None:
@@ -83,28 +85,30 @@ def test_manifest_follows_the_run_contract(curated) -> None:
 
     out = curated["out"]
     m = json.loads((out / "manifest.json").read_text())
-    assert set(m["toolkit"]) == {"name", "version", "code_version"} and m["toolkit"]["name"] == "aerialvla-data"
+    assert m["manifest_version"] == 2 and len(m["code_fingerprint"]) == 16
+    assert set(m["toolkit"]) == {"name", "version"} and m["toolkit"]["name"] == "aerialvla-data"
     assert m["preset"] == "paper" and isinstance(m["config_hash"], str) and m["config"]["preset"] == "paper"
     assert list(m["stages"]) == sorted(["ingest", "mosaic", "hints", "geofilter", "binning", "shards"])
+    assert m["stage_order"] == ["ingest", "mosaic", "hints", "geofilter", "binning", "shards"]
     for stage in m["stages"].values():
-        assert set(stage) == {"counts", "config_hash", "input_hash", "code_version"}
+        assert set(stage) == {"counts", "config_hash", "input_hash", "code_fingerprint"}
         assert set(stage["counts"]) == {"in", "kept", "dropped", "quarantined"}
     assert set(m["bins"]) == {"dx", "dz", "dpsi"} and all(len(v) == 99 for v in m["bins"].values())
-    assert sum(m["bins"]["dx"]) == 17
+    assert sum(m["bins"]["dx"]) == 18
     assert set(m["clips"]) == {"dx", "dz", "dpsi"} and all(set(v) == {"low", "high"} for v in m["clips"].values())
-    assert {"candidates", "dropped", "evasions", "drop_percent_of_input", "yaw_rate_eps_rad_s", "depth_threshold_m",
-            "region"} <= set(m["geofilter"])
-    assert m["land_frames"] == 3
+    assert {"candidates", "dropped", "evasions", "drop_percent_of_input", "yaw_rate_source", "yaw_rate_eps_rad_s",
+            "depth_threshold_m", "region"} <= set(m["geofilter"])
+    assert m["land_count"] == 4  # every trajectory with kept frames keeps its LAND frame
     assert sum(m["hints"].values()) == 23
     for rec in m["shards"]:
         assert set(rec) == {"path", "format", "split", "rows", "sha256", "bytes"}
-    assert [r["rows"] for r in m["shards"]] == [8, 8, 8, 8, 1, 1]
-    assert sum(pq.ParquetFile(out / r["path"]).metadata.num_rows for r in m["shards"] if r["format"] == "parquet") == 17
+    assert [r["rows"] for r in m["shards"]] == [8, 8, 8, 8, 2, 2]
+    assert sum(pq.ParquetFile(out / r["path"]).metadata.num_rows for r in m["shards"] if r["format"] == "parquet") == 18
 
 
 def test_manifest_totals_count_trajectories(curated) -> None:
     m = json.loads((curated["out"] / "manifest.json").read_text())
-    assert m["totals"] == {"frames_in": 24, "kept": 17, "dropped": 6, "quarantined": 1, "trajectories": 4}
+    assert m["totals"] == {"in": 24, "kept": 18, "dropped": 5, "quarantined": 1, "trajectories": 4}
 
 
 def test_manifest_splits_count_trajectories_and_frames(curated) -> None:
@@ -114,19 +118,20 @@ def test_manifest_splits_count_trajectories_and_frames(curated) -> None:
     m = json.loads((out / "manifest.json").read_text())
     in_shards = {t for r in m["shards"] if r["format"] == "parquet"
                  for t in pq.read_table(out / r["path"], columns=["traj_id"]).column("traj_id").to_pylist()}
-    assert len(in_shards) == 3  # MapA/clear lost every frame to the filter
-    assert m["splits"] == {"train": {"trajectories": 3, "frames": 17}}
+    assert len(in_shards) == 4  # MapA/clear keeps only its LAND frame
+    assert m["splits"] == {"train": {"trajectories": 4, "frames": 18}}
 
 
 def test_ledger_and_trajectories_follow_the_run_contract(curated) -> None:
     import polars as pl
 
     ledger = pl.read_parquet(curated["out"] / "ledger.parquet")
-    assert dict(ledger.schema) == {
-        "traj_id": pl.String, "map": pl.String, "uuid": pl.String, "frame": pl.Int64, "status": pl.String, "stage": pl.String,
-        "reason": pl.String, "detail": pl.String, "bearing_deg": pl.Float64, "hint": pl.String, "yaw_rate": pl.Float64,
-        "candidate": pl.Boolean, "side": pl.String, "min_lateral_depth_m": pl.Float64, "evasion": pl.Boolean,
-        "split": pl.String, "shard": pl.String}
+    assert list(ledger.schema.items()) == [
+        ("traj_id", pl.String), ("frame", pl.Int64), ("map", pl.String), ("uuid", pl.String), ("split", pl.String),
+        ("terminal", pl.Boolean), ("yaw_rate_step", pl.Float64), ("yaw_rate_imu", pl.Float64), ("status", pl.String),
+        ("stage", pl.String), ("reason", pl.String), ("detail", pl.String), ("bearing_deg", pl.Float64),
+        ("hint", pl.String), ("yaw_rate", pl.Float64), ("candidate", pl.Boolean), ("side", pl.String),
+        ("min_lateral_depth_m", pl.Float64), ("evasion", pl.Boolean), ("explanation", pl.String), ("shard", pl.String)]
     assert ledger.height == 24
     trajectories = pl.read_parquet(curated["out"] / "trajectories.parquet")
     assert {"status", "reason", "n_frames", "split", "difficulty", "gt_path_length_m", "map", "uuid", "traj_id"} <= set(trajectories.columns)
@@ -136,7 +141,7 @@ def test_ledger_and_trajectories_follow_the_run_contract(curated) -> None:
 def test_validate_ok(curated) -> None:
     r = invoke("validate", curated["out"])
     assert r.exit_code == 0, r.output
-    assert r.stdout == f"ok: 6 shard(s) re-hashed, 17 kept frames reconciled in {curated['out']}\n"
+    assert r.stdout == f"ok: 6 shard(s) re-hashed, 18 kept frames reconciled in {curated['out']}\n"
 
 
 @pytest.mark.parametrize("shard", ["shards/parquet/train/shard-00001.parquet", "shards/mcap/train/shard-00002.mcap"])
@@ -234,15 +239,41 @@ def test_inspect_produced_shards(curated) -> None:
         assert (frame["frame"], frame["frames"], frame["labels"]["traj_id"]) == (0, 8, "MapA/ahead")
 
 
+def test_a_bad_preset_fails_before_the_default_source_is_simulated(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # the default source would be simulated into ./data/embedded
+    one_error_line(invoke("curate", "--preset", "fast", "--quiet"), "unknown preset 'fast'")
+    cfg = tmp_path / "bad.json"
+    cfg.write_text(json.dumps({"geofilter": {"yaw_rate_source": "gyro"}}))
+    one_error_line(invoke("curate", "--config", cfg, "--quiet"), "geofilter.yaw_rate_source")
+    assert not (tmp_path / "data").exists() and not (tmp_path / "runs").exists()
+
+
+def test_license_and_relative_source_reach_manifest_and_card(curated, tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(curated["base"])
+    r = invoke("curate", "--source", "flights", "--out", tmp_path / "run", "--config", curated["cfg"],
+               "--card-dir", tmp_path / "cards", "--license", "cc-by-4.0", "--workers", "1", "--quiet")
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert m["dataset"]["license"] == "cc-by-4.0" and m["dataset"]["source"] == "flights"
+    card = (tmp_path / "cards" / "flights" / "README.md").read_text()
+    assert card.startswith('---\nlicense: "cc-by-4.0"\n')
+    # no path of this machine anywhere in what a user would share
+    base = str(curated["base"].resolve())
+    assert base not in card and base not in (tmp_path / "run" / "manifest.json").read_text()
+    one_error_line(invoke("curate", "--source", "flights", "--out", tmp_path / "x", "--license", "CC BY", "--quiet"),
+                   "dataset.license")
+
+
 def test_inspect_missing_file_exits_2(tmp_path: Path) -> None:
     one_error_line(invoke("inspect", tmp_path / "nope.mcap"), "no such file")
 
 
 HELP = {
-    ("curate",): ["--source", "--out", "--config", "--preset", "--workers", "--splits", "--spawn-areas", "--card-dir", "--quiet"],
+    ("curate",): ["--source", "--out", "--config", "--preset", "--workers", "--splits", "--spawn-areas", "--license",
+                  "--card-dir", "--quiet"],
     ("validate",): ["RUN"],
     ("inspect",): ["FILE", "--frame", "--export", "--json"],
-    ("viz",): ["RUN", "--out", "--max-frames"],
+    ("viz",): ["RUN", "--out", "--max-frames", "--source"],
     ("card",): ["RUN", "--card-dir"],
     ("version",): [],
     ("stage",): ["ingest", "mosaic", "hints", "geofilter", "binning", "shards"],

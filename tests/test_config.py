@@ -14,6 +14,14 @@ def test_defaults_follow_the_paper() -> None:
     # one yaw bin (2 pi / 98 rad) per 0.5 s image step
     assert cfg["geofilter"]["yaw_rate_eps_rad_s"] == pytest.approx(2 * math.pi / 98 / 0.5)
     assert cfg["geofilter"]["region"] == [0.0, 1.0, 0.0, 1.0]
+    assert cfg["geofilter"]["yaw_rate_source"] == "step" and cfg["dataset"] == {"license": "unknown"}
+
+
+def test_the_image_step_follows_the_log_period() -> None:
+    # 5 log periods of 0.2 s: one yaw bin (2 pi / 98 rad) per 1.0 s
+    cfg = resolve({"ingest": {"log_period_s": 0.2}})
+    assert cfg["geofilter"]["yaw_rate_eps_rad_s"] == pytest.approx(2 * math.pi / 98 / 1.0)
+    assert cfg["geofilter"]["yaw_rate_eps_source"] == "one yaw bin per image step (bin width / 1 s)"
 
 
 def test_aerovla_preset_switches_its_conventions() -> None:
@@ -27,11 +35,16 @@ def test_aerovla_preset_switches_its_conventions() -> None:
 @pytest.mark.parametrize("bad", [
     {"presett": "paper"}, {"preset": "fast"}, {"mosaic": {"size": 225}}, {"mosaic": {"quality": 101}},
     {"geofilter": {"region": [0.5, 0.2, 0, 1]}}, {"shards": {"frames_per_shard": 0}}, {"hints": {"bearing_noise_deg": -1}},
-    {"mosaic": 3},
+    {"mosaic": 3}, {"geofilter": {"yaw_rate_source": "gyro"}}, {"ingest": {"log_period_s": 0}},
+    {"dataset": {"license": "CC BY 4.0"}}, {"dataset": {"license": ""}}, {"dataset": {"licence": "mit"}},
 ])
 def test_bad_config_is_a_named_error(bad) -> None:
     with pytest.raises(ConfigError):
         resolve(bad)
+
+
+def test_license_reaches_the_resolved_config() -> None:
+    assert resolve({"dataset": {"license": "cc-by-4.0"}})["dataset"]["license"] == "cc-by-4.0"
 
 
 def test_config_files(tmp_path) -> None:

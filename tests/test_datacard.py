@@ -32,7 +32,7 @@ def test_front_matter_is_hugging_face_yaml(card: Path, run: Path) -> None:
     text = _text(card)
     assert text.startswith("---\n")
     meta = yaml.safe_load(text.split("---\n")[1])
-    assert meta["license"] == "unknown"
+    assert meta["license"] == "cc-by-4.0"  # dataset.license, from --license or the config
     assert meta["pretty_name"] == "TravelUAV-test curated for AerialVLA (preset paper)"
     assert meta["source_datasets"] == ["TravelUAV-test"]
     assert meta["task_categories"] == ["robotics"]
@@ -77,7 +77,7 @@ def test_exact_counts(card: Path) -> None:
         "| dx bin histogram total | 13 | 13 | ok |",
         "| dx | 13 | 2 | 0 | 19 | 19 | 0 | 1 |",
         "| dpsi | 13 | 3 | 45 | 52 | 49 | 0 | 0 |",
-        "LAND frames: 2 (15.38% of kept).",
+        "LAND labels: 2 (15.38% of kept; the last 1 pose-valid frame(s) of each trajectory, preset `paper`).",
         "Ground-truth path length: min 180.0 m, median 245.2 m, max 310.5 m.",
         "- Depth (source PNGs): uint8, metres = value * 100 / 255",
     ):
@@ -97,14 +97,19 @@ def test_epsilon_derivation(card: Path) -> None:
     text = _text(card)
     assert f"eps = {EPS:.6f} rad/s" in text
     assert ('Yaw-rate epsilon: 0.128228 rad/s, derived, "one yaw bin per image step": yaw bin width / image step = '
-            "(3.141593 - (-3.141593)) rad / 98 / 0.5 s = 0.064114 rad / 0.5 s = 0.128228 rad/s") in text
+            "(3.141593 - (-3.141593)) rad / 98 / 0.5 s = 0.064114 rad / 0.5 s = 0.128228 rad/s (preset `paper`; "
+            "image step = 5 log periods of 0.1 s)") in text
+    assert ("the yaw rate is the label's own turn: the step yaw rate = the yaw change from the frame to the pose one "
+            "image step later (the action's dpsi) / 0.5 s (`geofilter.yaw_rate_source = \"step\"`). Terminal frames "
+            "(LAND labels) are never candidates.") in text
 
 
 def test_config_and_versions(card: Path, run: Path) -> None:
     text = _text(card)
     manifest = json.loads((run / "manifest.json").read_text())
     assert "```json\n" + json.dumps(manifest["config"], indent=2, sort_keys=True) + "\n```" in text
-    assert "| code version | `abc123def4567890` |" in text
+    assert "| code fingerprint | `abc123def4567890` |" in text
+    assert "| ingest | `abc123def4567890` |" in text  # per-stage code fingerprints
     assert "| toolkit | aerialvla-data 0.1.0 |" in text
     assert f"| source | `{manifest['dataset']['source']}` |" in text
 

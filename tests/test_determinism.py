@@ -57,14 +57,23 @@ def test_worker_count_does_not_change_any_byte(make_run) -> None:
 
 
 def test_source_location_does_not_change_any_byte(make_run, tmp_path: Path) -> None:
+    """The same source in another folder (moved or copied with its timestamps): identical shards,
+    ledger, manifest and data card, and a rerun on the moved source re-runs nothing."""
+    from aerialvla.datacard import write_data_card
+
     here = make_run(dataset, config=CONFIG, out="here")
-    elsewhere = tmp_path / "somewhere" / "else" / "copy"
+    elsewhere = tmp_path / "somewhere" / "else" / "src"  # same folder name, another place
     shutil.copytree(here.src, elsewhere)
     there = make_run(config=CONFIG, src=elsewhere, out="there")
     assert outputs(there) == outputs(here)
-    assert there.manifest["shards"] == here.manifest["shards"]
-    # Only the ingest's resume fingerprint (source paths and mtimes) may differ.
-    a, b = here.manifest, there.manifest
-    for m in (a, b):
-        m["stages"]["ingest"].pop("input_hash")
-    assert json.dumps(b, sort_keys=True) == json.dumps(a, sort_keys=True)
+    assert (there.out / "manifest.json").read_bytes() == (here.out / "manifest.json").read_bytes()
+    cards = [write_data_card(r.out, tmp_path / f"card-{name}") for name, r in (("a", here), ("b", there))]
+    assert cards[0].read_bytes() == cards[1].read_bytes()
+    for plot in sorted((tmp_path / "card-a" / "plots").iterdir()):
+        assert plot.read_bytes() == (tmp_path / "card-b" / "plots" / plot.name).read_bytes(), plot.name
+    assert str(tmp_path) not in cards[0].read_text()
+
+    shutil.rmtree(here.src)
+    shutil.move(elsewhere, here.src)  # the source moved back under the first run: nothing to redo
+    again = make_run(config=CONFIG, out="here")
+    assert [r.tasks_run for r in again.report.stages] == [0] * 6

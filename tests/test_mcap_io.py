@@ -75,7 +75,9 @@ def test_messages_decode_back_through_embedded_schemas(shard: Path, rows: list[d
     poses = [(m, d) for _, c, m, d in decoded if c.topic == "/uav/pose"]
     assert len(images) == len(poses) == 10
     assert [m.log_time for m, _ in images] == A_LOG_NS + B_LOG_NS
-    assert [m.publish_time for m, _ in images] == A_LOG_NS + [t - B_START_NS for t in B_LOG_NS]
+    # publish time follows the shard timeline too (both increase across trajectories: a clean
+    # `rerun mcap check`); the time within the trajectory is in the labels
+    assert [m.publish_time for m, _ in images] == A_LOG_NS + B_LOG_NS
     assert [m.sequence for m, _ in images] == list(range(10))
     for row, (message, image), (_, pose) in zip(rows, images, poses):
         assert image.data == row["image"]  # the exact JPEG bytes
@@ -111,8 +113,8 @@ def test_metadata_records(shard: Path) -> None:
     summary = read_mcap_summary(shard)
     assert summary["metadata"] == [
         {"name": "aerialvla", "data": {"preset": "paper", "config_hash": "c0ffee", "schema_version": "1"}},
-        {"name": "trajectory", "data": {"traj_id": "ModularPark/0a1b", "start_log_time_ns": "0", "frames": "6"}},
-        {"name": "trajectory", "data": {"traj_id": "NewYorkCity/9f8e", "start_log_time_ns": str(B_START_NS), "frames": "4"}},
+        {"name": "trajectory/ModularPark/0a1b", "data": {"traj_id": "ModularPark/0a1b", "start_log_time_ns": "0", "frames": "6"}},
+        {"name": "trajectory/NewYorkCity/9f8e", "data": {"traj_id": "NewYorkCity/9f8e", "start_log_time_ns": str(B_START_NS), "frames": "4"}},
     ]
     assert summary["message_count"] == 30
     assert summary["chunk_count"] == 1 and summary["compression"] == {"zstd": 1}
@@ -155,8 +157,8 @@ def test_rows_breaking_the_contract_are_rejected(tmp_path: Path, rows: list[dict
     assert [(r["traj_id"], r["frame"]) for r in iter_mcap_labels(path)] == [
         ("ModularPark/0a1b", 0), ("ModularPark/0a1b", 5), ("NewYorkCity/9f8e", 0)]
     assert read_mcap_summary(path)["metadata"][1:] == [
-        {"name": "trajectory", "data": {"traj_id": "ModularPark/0a1b", "start_log_time_ns": "0", "frames": "2"}},
-        {"name": "trajectory", "data": {"traj_id": "NewYorkCity/9f8e", "start_log_time_ns": "1500000000", "frames": "1"}},
+        {"name": "trajectory/ModularPark/0a1b", "data": {"traj_id": "ModularPark/0a1b", "start_log_time_ns": "0", "frames": "2"}},
+        {"name": "trajectory/NewYorkCity/9f8e", "data": {"traj_id": "NewYorkCity/9f8e", "start_log_time_ns": "1500000000", "frames": "1"}},
     ]
 
 
@@ -168,3 +170,20 @@ def test_failed_write_leaves_no_valid_shard(tmp_path: Path, rows: list[dict]) ->
             writer.write_row({"traj_id": "x"})
     with pytest.raises(ShardFormatError, match="corrupt or truncated"):
         read_mcap_summary(path)
+
+
+def test_rerun_mcap_check_reports_nothing(shard: Path) -> None:
+    """Two trajectories in one shard: log and publish times both increase across the shard, so
+    Rerun's checker finds no row-order conflict on any topic."""
+    import shutil
+    import subprocess
+    import sys
+
+    exe = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if exe is None:
+        pytest.skip("the rerun command is not installed")
+    out = subprocess.run([exe, "mcap", "check", str(shard)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    rows = [ln.split() for ln in out.stdout.splitlines() if ln.split()[:1] in (["ok"], ["PROBLEM"])]
+    assert [r[3] for r in rows] == ["/camera/mosaic", "/uav/pose", "/labels"], out.stdout
+    assert all(r[0] == "ok" and r[4] == "—" for r in rows), out.stdout

@@ -23,10 +23,10 @@ from aerialvla import traveluav as tu
 from aerialvla.mcap_io import read_mcap_summary
 from aerialvla.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
-from stages import STAGE_NAMES
+from stages import STAGE_ORDER
 
 TRAJS = ("MapA/t0", "MapA/t1", "MapA/t2")
-PER_TRAJECTORY = STAGE_NAMES[:-1]
+PER_TRAJECTORY = STAGE_ORDER[:-1]
 CLI = Path(sys.executable).with_name("aerialvla-data")
 
 
@@ -77,7 +77,7 @@ def test_touching_a_log_rechecks_only_that_trajectory(make_run) -> None:
     assert ran(sides, after, "ingest") == {task_id("MapA/t1")}
     # the re-read part is byte-identical, so nothing downstream has anything new to do
     assert {r.name: (r.skipped, r.tasks_run) for r in second.report.stages} == {
-        "ingest": (False, 1), **{s: (True, 0) for s in STAGE_NAMES[1:]}}
+        "ingest": (False, 1), **{s: (True, 0) for s in STAGE_ORDER[1:]}}
     assert shard_files(second.out) == shards
 
 
@@ -145,14 +145,14 @@ def test_adding_and_removing_trajectories(make_run) -> None:
     after = sidecar_mtimes(second.out)
     for stage in PER_TRAJECTORY:
         assert ran(sides, after, stage) == {task_id("MapB/t3")}, stage
-    assert second.manifest["totals"]["frames_in"] == 24
+    assert second.manifest["totals"]["in"] == 24
     second.assert_reconciled()
 
     shutil.rmtree(second.src / "MapA" / "t1")
     third = make_run()
     assert sorted(set(third.ledger.get_column("traj_id").to_list())) == ["MapA/t0", "MapA/t2", "MapB/t3"]
     assert third.trajectories.get_column("traj_id").to_list() == ["MapA/t0", "MapA/t2", "MapB/t3"]
-    for stage in STAGE_NAMES[:-1]:  # the removed trajectory's parts are gone from every stage
+    for stage in STAGE_ORDER[:-1]:  # the removed trajectory's parts are gone from every stage
         assert not (third.out / "stages" / stage / "parts" / f"{task_id('MapA/t1')}.parquet").exists(), stage
     third.assert_reconciled()
     assert third.shard_hashes() == make_run(out="fresh").shard_hashes()
@@ -191,17 +191,18 @@ def test_changing_mosaic_quality_reruns_what_reads_the_mosaic(make_run) -> None:
     second.assert_reconciled()
 
 
-def test_code_change_reruns_everything_to_the_same_bytes(make_run, tmp_path: Path) -> None:
-    from pipeline.run import run_pipeline
-    from pipeline.stage import RunContext
-    from stages import STAGES
+def test_a_code_change_in_one_stage_reruns_that_stage_to_the_same_bytes(make_run, monkeypatch) -> None:
+    from stages.mosaic import MosaicStage
 
     first = make_run(three)
     hashes = first.shard_hashes()
-    ctx = RunContext(first.out, first.src, first.ctx.config, "another-code-version")
-    report = run_pipeline(STAGES, ctx, workers=1, progress=False)
-    assert [r.tasks_run for r in report.stages] == [3, 3, 3, 3, 3, 3]
-    assert first.shard_hashes() == hashes
+    monkeypatch.setattr(MosaicStage, "version", "edited")  # as if its code had changed
+    second = make_run()
+    # the mosaic re-runs and writes identical parts, so nothing downstream has anything new to read
+    assert {r.name: r.tasks_run for r in second.report.stages} == {
+        "ingest": 0, "mosaic": 3, "hints": 0, "geofilter": 0, "binning": 0, "shards": 0}
+    assert second.manifest["stages"]["mosaic"]["code_fingerprint"] == "edited"
+    assert second.shard_hashes() == hashes
 
 
 def test_rerun_restores_a_deleted_shard(make_run) -> None:

@@ -10,16 +10,12 @@ import polars as pl
 import pytest
 from rerun.chunk import RrdReader
 
-from aerialvla.viz import FilterSettings, reason_text, write_recording
-from conftest_audit import TRAJ_A, make_run
+from aerialvla.errors import LayoutError
+from aerialvla.viz import reason_text, write_recording
+from conftest_audit import EXPLANATIONS, TRAJ_A, TRAJ_B, make_run
 
 A, B = "/world/TestMap/aaaa-1111", "/world/TestMap/bbbb-2222"
-DROP_A20 = ("DROP lateral_clear: bearing 74.2 deg, |yaw rate| 0.010 rad/s <= eps 0.128 rad/s, "
-            "min right depth 35.3 m > 20 m")
-KEEP_A25 = ("KEEP evasion: bearing 81.0 deg, |yaw rate| 0.020 rad/s <= eps 0.128 rad/s, "
-            "min right depth 12.5 m <= 20 m")
-DROP_B10 = ("DROP lateral_clear: bearing -95.5 deg, |yaw rate| 0.030 rad/s <= eps 0.128 rad/s, "
-            "min left depth 48.2 m > 20 m")
+DROP_A20, KEEP_A25, DROP_B10 = EXPLANATIONS[(TRAJ_A, 20)], EXPLANATIONS[(TRAJ_A, 25)], EXPLANATIONS[(TRAJ_B, 10)]
 
 
 def rgba(r: int, g: int, b: int) -> int:
@@ -49,7 +45,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def rrd(run: Path) -> Path:
-    return write_recording(run, run.parent / "geo.rrd")
+    return write_recording(run, run.parent / "geo.rrd", source_root=run.parent / "source")
 
 
 def test_rrd_verifies(rrd: Path) -> None:
@@ -126,14 +122,15 @@ def test_mosaics_from_the_stage_parts(run: Path, rrd: Path) -> None:
 def test_mosaics_fall_back_to_the_shards(tmp_path: Path) -> None:
     run = make_run(tmp_path)
     shutil.rmtree(run / "stages" / "mosaic")
-    data = read_rrd(write_recording(run, tmp_path / "geo.rrd"))
+    data = read_rrd(write_recording(run, tmp_path / "geo.rrd", source_root=tmp_path / "source"))
     # only kept frames are in the shards: the dropped frame 20 has no mosaic now
     assert sorted(dict(data[(f"{A}/mosaic", "EncodedImage:blob")])) == [0, 5, 10, 15, 25, 30, 40, 45]
 
 
-def test_max_frames_and_missing_source(tmp_path: Path) -> None:
+def test_max_frames_and_a_missing_depth_image(tmp_path: Path) -> None:
     run = make_run(tmp_path)
-    out = write_recording(run, tmp_path / "one.rrd", source_root=tmp_path / "nowhere", max_frames=1)
+    (tmp_path / "source" / TRAJ_A / "rightcamera_depth" / "000020.png").unlink()
+    out = write_recording(run, tmp_path / "one.rrd", source_root=tmp_path / "source", max_frames=1)
     data = read_rrd(out)
     assert not any(path.startswith(B) for path, _ in data)
     [(frame, [text])] = data[(f"{A}/reason", "TextLog:text")]
@@ -142,24 +139,27 @@ def test_max_frames_and_missing_source(tmp_path: Path) -> None:
     assert (f"{A}/depth", "DepthImage:buffer") not in data
 
 
-def test_reason_text_of_other_fates() -> None:
-    s = FilterSettings(60.0, 0.128, 20.0, (0.0, 1.0, 0.0, 1.0))
-    row = {"bearing_deg": -88.04, "yaw_rate": 0.0, "side": None, "min_lateral_depth_m": None, "evasion": None,
-           "status": "quarantined", "stage": "geofilter", "reason": "missing_depth",
-           "detail": "leftcamera_depth/000015.png is missing"}
-    assert reason_text(row, s) == ("QUARANTINE missing_depth: bearing -88.0 deg, |yaw rate| 0.000 rad/s <= eps "
-                                   "0.128 rad/s (leftcamera_depth/000015.png is missing)")
-    row |= {"side": "left", "min_lateral_depth_m": 20.0, "evasion": True, "status": "dropped", "stage": "binning",
-            "reason": "no_next_frame", "detail": None}
-    assert reason_text(row, s) == ("KEEP evasion: bearing -88.0 deg, |yaw rate| 0.000 rad/s <= eps 0.128 rad/s, "
-                                   "min left depth 20.0 m <= 20 m; then dropped at binning (no_next_frame)")
+def test_the_source_must_be_found(tmp_path: Path, monkeypatch) -> None:
+    run = make_run(tmp_path)
+    with pytest.raises(LayoutError, match="--source"):
+        write_recording(run, tmp_path / "x.rrd", source_root=tmp_path / "nowhere")
+    monkeypatch.chdir(tmp_path)  # the manifest records the source as given: "source", relative to where curate ran
+    assert write_recording(run, tmp_path / "y.rrd").is_file()
+
+
+def test_reason_text_is_the_filters_explanation_and_the_final_fate() -> None:
+    row = {"explanation": "QUARANTINE missing_depth: leftcamera_depth/000015.png is missing",
+           "status": "quarantined", "stage": "geofilter", "reason": "missing_depth"}
+    assert reason_text(row) == "QUARANTINE missing_depth: leftcamera_depth/000015.png is missing"
+    row = {"explanation": "KEEP evasion: ...", "status": "quarantined", "stage": "mosaic", "reason": "decode_failed"}
+    assert reason_text(row) == "KEEP evasion: ...; then quarantined at mosaic (decode_failed)"
 
 
 def test_run_without_candidates(tmp_path: Path) -> None:
     run = make_run(tmp_path)
     ledger = pl.read_parquet(run / "ledger.parquet").with_columns(pl.col("candidate").fill_null(False) & False)
     ledger.write_parquet(run / "ledger.parquet")
-    data = read_rrd(write_recording(run, tmp_path / "none.rrd"))
+    data = read_rrd(write_recording(run, tmp_path / "none.rrd", source_root=tmp_path / "source"))
     assert data[("/world/summary", "TextDocument:text")] == [
         (None, ["The geometry filter found no candidate frames in this run."])]
     assert not any(path.startswith(A) or path.startswith(B) for path, _ in data)

@@ -9,17 +9,22 @@ import polars as pl
 import pytest
 
 from pipeline.atomic import write_atomic
+from pipeline.executors import InlineExecutor
 from pipeline.hashing import stable_hash, task_id
-from pipeline.runner import StageOrderError, run_stage
-from pipeline.stage import DROPPED, KEPT, RunContext, Stage, Task, TaskResult
+from pipeline.parts import StageOrderError
+from pipeline.runner import run_stage
+from pipeline.stage import DROPPED, KEPT, RecordKey, RunContext, Stage, Task, TaskResult
 
 CALLS: list[str] = []
+INLINE = InlineExecutor()
 
 
 class Numbers(Stage):
     """Keeps even numbers, drops odd ones; one task per input file."""
 
     name: ClassVar[str] = "numbers"
+    record_key: ClassVar[RecordKey] = RecordKey(columns=("file", "value"), unit="file", units="files")
+    version: ClassVar[str | None] = "1"
 
     def plan(self, ctx: RunContext) -> list[Task]:
         return [Task(task_id(p.name), p.name, {"file": p.name}) for p in sorted(ctx.source_root.glob("*.txt"))]
@@ -30,9 +35,9 @@ class Numbers(Stage):
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         CALLS.append(task.key)
         values = [int(v) for v in (ctx.source_root / task.payload["file"]).read_text().split()]
-        rows = [{"traj_id": task.key, "frame": v, "status": KEPT if v % 2 == 0 else DROPPED,
+        rows = [{"file": task.key, "value": v, "status": KEPT if v % 2 == 0 else DROPPED,
                  "reason": None if v % 2 == 0 else "odd", "detail": None} for v in values]
-        return TaskResult(pl.DataFrame(rows, schema={"traj_id": pl.String, "frame": pl.Int64, "status": pl.String,
+        return TaskResult(pl.DataFrame(rows, schema={"file": pl.String, "value": pl.Int64, "status": pl.String,
                                                      "reason": pl.String, "detail": pl.String}))
 
 
@@ -45,7 +50,7 @@ class Downstream(Numbers):
 
 
 def _ctx(tmp_path: Path, **config: Any) -> RunContext:
-    return RunContext(tmp_path / "out", tmp_path / "src", {"numbers": config}, "v1")
+    return RunContext(tmp_path / "out", tmp_path / "src", {"numbers": config})
 
 
 @pytest.fixture()
@@ -59,31 +64,31 @@ def src(tmp_path: Path) -> Path:
 
 def test_counts_skip_and_rerun_only_what_changed(src: Path) -> None:
     ctx = _ctx(src)
-    r = run_stage(Numbers(), ctx, progress=False)
+    r = run_stage(Numbers(), ctx, executor=INLINE, progress=False)
     assert r.manifest["counts"] == {"in": 6, "kept": 3, "dropped": {"odd": 3}, "quarantined": {}}
     assert sorted(CALLS) == ["a.txt", "b.txt"]
     CALLS.clear()
-    assert run_stage(Numbers(), ctx, progress=False).tasks_run == 0 and CALLS == []
+    assert run_stage(Numbers(), ctx, executor=INLINE, progress=False).tasks_run == 0 and CALLS == []
     (src / "src" / "b.txt").write_text("6 8")
-    r = run_stage(Numbers(), ctx, progress=False)
+    r = run_stage(Numbers(), ctx, executor=INLINE, progress=False)
     assert CALLS == ["b.txt"] and r.manifest["counts"]["kept"] == 4
     CALLS.clear()
-    run_stage(Numbers(), _ctx(src, threshold=3), progress=False)  # a config change re-runs everything
+    run_stage(Numbers(), _ctx(src, threshold=3), executor=INLINE, progress=False)  # a config change re-runs everything
     assert sorted(CALLS) == ["a.txt", "b.txt"]
 
 
 def test_removed_inputs_leave_no_parts_and_downstream_needs_upstream(src: Path) -> None:
     ctx = _ctx(src)
     with pytest.raises(StageOrderError, match="numbers"):
-        run_stage(Downstream(), ctx, progress=False)
-    run_stage(Numbers(), ctx, progress=False)
-    assert run_stage(Downstream(), ctx, progress=False).tasks_run == 2
-    assert run_stage(Downstream(), ctx, progress=False).skipped
+        run_stage(Downstream(), ctx, executor=INLINE, progress=False)
+    run_stage(Numbers(), ctx, executor=INLINE, progress=False)
+    assert run_stage(Downstream(), ctx, executor=INLINE, progress=False).tasks_run == 2
+    assert run_stage(Downstream(), ctx, executor=INLINE, progress=False).skipped
     (src / "src" / "b.txt").unlink()
-    run_stage(Numbers(), ctx, progress=False)
+    run_stage(Numbers(), ctx, executor=INLINE, progress=False)
     assert sorted(p.name for p in (ctx.stage_dir("numbers") / "parts").iterdir()) == sorted(
         [f"{task_id('a.txt')}.parquet", f"{task_id('a.txt')}.json"])
-    r = run_stage(Downstream(), ctx, progress=False)
+    r = run_stage(Downstream(), ctx, executor=INLINE, progress=False)
     assert not r.skipped and r.manifest["counts"]["in"] == 4
 
 

@@ -33,6 +33,11 @@ def q(stage: str, reason: str, detail: str) -> tuple[str, str, str, str]:
     return ("quarantined", stage, reason, detail)
 
 
+def gap(tick: int, why: str) -> tuple[str, str, str, str]:
+    """The frame before a tick without a usable pose: its action has nothing to span to."""
+    return ("dropped", "ingest", "next_frame_gap", f"no pose one image step later (tick {tick}) to measure the action to: {why}")
+
+
 def bad_dir(root: Path) -> Path:
     return root / "MapB" / "bad"
 
@@ -229,6 +234,10 @@ def symlinked_right_depth(root: Path) -> None:
 # ------------------------------------------------------------------ expectations
 
 FEWER = "fewer than 2 usable image frames"
+LACKS = "log/000010.json: log record lacks sensors.state.position/orientation"
+LONG_Q = "orientation norm 2.000000 differs from 1 by more than 0.001"
+DUP_LOG = "log tick 5 has 2 files: ['000005.json', '5.json']"
+NON_MONOTONIC = "log tick 10 timestamp 500000000 <= previous 900000000"
 
 
 @dataclass(frozen=True)
@@ -251,24 +260,30 @@ CASES: dict[str, Case] = {
     "zero_byte_png": Case(zero_byte_front, {10: q("ingest", "bad_image", "frontcamera/000010.png: zero-byte PNG")}),
     "not_a_png": Case(not_a_png, {10: q("ingest", "bad_image", "frontcamera/000010.png: not a PNG (bad signature or truncated header)")}),
     "missing_camera": Case(missing_down_folder, all_frames("ingest", "missing_camera", "downcamera/ folder is missing"),
-                           traj=("quarantined", "missing_camera", "every image frame is quarantined: missing_camera 6")),
+                           traj=("quarantined", "missing_camera", "every image frame is quarantined or dropped: missing_camera 6")),
     "image_size": Case(small_front, {10: q("ingest", "image_size", "frontcamera/000010.png is 32x32, expected 64x64")}),
     "image_channels": Case(gray_front, {10: q("ingest", "image_channels", "frontcamera/000010.png has 1 channel(s) at 8 bit, expected 3 at 8")}),
     "depth_channels": Case(rgb_right_depth, {10: q("geofilter", "depth_channels",
                                                    "rightcamera_depth/000010.png has 3 channel(s) at 8 bit, expected 1 at 8")}),
     "missing_depth": Case(missing_right_depth, {15: q("geofilter", "missing_depth", "rightcamera_depth/000015.png is missing")}),
-    "log_missing": Case(missing_log, {10: q("ingest", "log_missing", "log/000010.json is missing")}),
-    "log_unparsable": Case(unparsable_log, {10: q("ingest", "log_unparsable", "log/000010.json: ")}, detail_prefix=True),
-    "log_fields": Case(log_without_orientation, {10: q("ingest", "log_fields", "log/000010.json: log record lacks sensors.state.position/orientation")}),
-    "nan_position": Case(nan_position, {10: q("ingest", "invalid_position", "position [nan, 0.0, -20.0] is not finite")}),
-    "inf_position": Case(inf_position, {10: q("ingest", "invalid_position", "position [2.0, 0.0, inf] is not finite")}),
-    "non_unit_quaternion": Case(long_quaternion, {10: q("ingest", "non_unit_quaternion", "orientation norm 2.000000 differs from 1 by more than 0.001")}),
-    "zero_quaternion": Case(zero_quaternion, {10: q("ingest", "zero_quaternion", "orientation quaternion is all zeros")}),
+    "log_missing": Case(missing_log, {10: q("ingest", "log_missing", "log/000010.json is missing"),
+                                      5: gap(10, "log/000010.json is missing")}),
+    "log_unparsable": Case(unparsable_log, {10: q("ingest", "log_unparsable", "log/000010.json: "),
+                                            5: gap(10, "log/000010.json: ")}, detail_prefix=True),
+    "log_fields": Case(log_without_orientation, {10: q("ingest", "log_fields", LACKS), 5: gap(10, LACKS)}),
+    "nan_position": Case(nan_position, {10: q("ingest", "invalid_position", "position [nan, 0.0, -20.0] is not finite"),
+                                        5: gap(10, "position [nan, 0.0, -20.0] is not finite")}),
+    "inf_position": Case(inf_position, {10: q("ingest", "invalid_position", "position [2.0, 0.0, inf] is not finite"),
+                                        5: gap(10, "position [2.0, 0.0, inf] is not finite")}),
+    "non_unit_quaternion": Case(long_quaternion, {10: q("ingest", "non_unit_quaternion", LONG_Q), 5: gap(10, LONG_Q)}),
+    "zero_quaternion": Case(zero_quaternion, {10: q("ingest", "zero_quaternion", "orientation quaternion is all zeros"),
+                                              5: gap(10, "orientation quaternion is all zeros")}),
     "duplicate_frame": Case(duplicate_front, {5: q("ingest", "duplicate_frame", "frontcamera/ has 2 files for tick 5: ['000005.png', '5.png']")}),
-    "duplicate_log": Case(duplicate_log, {5: q("ingest", "duplicate_frame", "log tick 5 has 2 files: ['000005.json', '5.json']")}),
+    "duplicate_log": Case(duplicate_log, {5: q("ingest", "duplicate_frame", DUP_LOG), 0: gap(5, DUP_LOG)}),
     "missing_image": Case(missing_front_image, {10: q("ingest", "missing_image", "frontcamera/000010.png is missing")}),
-    "non_monotonic": Case(decreasing_timestamp, {10: q("ingest", "non_monotonic", "log tick 10 timestamp 500000000 <= previous 900000000")}),
-    "frame_mismatch": Case(wrong_frame_field, {10: q("ingest", "frame_mismatch", "log/000010.json says frame 11")}),
+    "non_monotonic": Case(decreasing_timestamp, {10: q("ingest", "non_monotonic", NON_MONOTONIC), 5: gap(10, NON_MONOTONIC)}),
+    "frame_mismatch": Case(wrong_frame_field, {10: q("ingest", "frame_mismatch", "log/000010.json says frame 11"),
+                                               5: gap(10, "log/000010.json says frame 11")}),
     "too_few_frames_one": Case(one_frame, {0: q("ingest", "too_few_frames", "only 1 usable image frame(s); at least 2 are needed")},
                                frames=(0,), traj=("quarantined", "too_few_frames", FEWER)),
     "too_few_frames_none": Case(no_image_frames, {}, frames=(),
@@ -291,7 +306,8 @@ CASES: dict[str, Case] = {
     "split_entry_dotdot": Case(split_with_dotdot, {}, extra_traj={
         "../outside/x": ("quarantined", "path_escapes_root", "split train names '../outside/x', a path outside the source root")}),
     "symlinked_image": Case(symlinked_front, {10: q("ingest", "path_escapes_root", "000010.png in frontcamera/ resolves outside the source root")}),
-    "symlinked_log": Case(symlinked_log, {10: q("ingest", "path_escapes_root", "log/000010.json resolves outside the source root")}),
+    "symlinked_log": Case(symlinked_log, {10: q("ingest", "path_escapes_root", "log/000010.json resolves outside the source root"),
+                                          5: gap(10, "log/000010.json resolves outside the source root")}),
     "symlinked_depth": Case(symlinked_right_depth, {10: q("geofilter", "path_escapes_root",
                                                           "rightcamera_depth/000010.png resolves outside the source root")}),
 }
@@ -332,9 +348,10 @@ def test_bad_input_is_quarantined_and_counts_reconcile(make_run, name: str) -> N
     assert run.trajectories.height == 2 + len(case.extra_traj)
 
     n_bad_kept = sum(1 for f in case.frames if f not in case.fates)
+    n_dropped = sum(1 for fate in case.fates.values() if fate[0] == "dropped")
     frame_totals = {k: v for k, v in run.manifest["totals"].items() if k != "trajectories"}
-    assert frame_totals == {"frames_in": len(FRAMES) + len(case.frames), "kept": len(FRAMES) + n_bad_kept,
-                                      "dropped": 0, "quarantined": len(case.fates)}
+    assert frame_totals == {"in": len(FRAMES) + len(case.frames), "kept": len(FRAMES) + n_bad_kept,
+                            "dropped": n_dropped, "quarantined": len(case.fates) - n_dropped}
     run.assert_reconciled()
 
 
@@ -351,16 +368,17 @@ def test_split_file_assigns_splits(make_run) -> None:
     assert set(run.ledger.get_column("split").to_list()) == {"train"}
 
 
-# ------------------------------------------------------------------ pose anchors
+# ------------------------------------------------------------------ one action step is one image step
 
-# 2 m/s north: 1 m between image frames, bin int(1 / 5 * 98) = 19; skipping a pose makes it 2 m, bin 39.
+# 2 m/s north: 1 m between image frames, bin int(1 / 5 * 98) = 19.
 @pytest.mark.parametrize("name", ["truncated_png", "zero_byte_png", "image_size", "symlinked_image"])
 def test_frame_with_broken_image_still_anchors_the_previous_action(make_run, name: str) -> None:
     run = make_run(build(CASES[name]))
     ingest = {r["frame"]: r for r in run.part("ingest", BAD).iter_rows(named=True)}
     assert ingest[10]["pose_ok"] is True
     assert [ingest[f]["next_frame"] for f in FRAMES] == [5, 10, 15, 20, 25, None]
-    assert [ingest[f]["anchors_after"] for f in FRAMES] == [5, 4, 3, 2, 1, 0]
+    assert [ingest[f]["frames_after"] for f in FRAMES] == [5, 4, 3, 2, 1, 0]
+    assert [ingest[f]["terminal"] for f in FRAMES] == [False] * 5 + [True]
     binning = {r["frame"]: r for r in run.part("binning", BAD).iter_rows(named=True)}
     assert sorted(binning) == [0, 5, 15, 20, 25]
     assert binning[5]["action_dx"] == pytest.approx(1.0, abs=1e-12)
@@ -369,12 +387,29 @@ def test_frame_with_broken_image_still_anchors_the_previous_action(make_run, nam
     assert binning[25]["action_text"] == "00 49 49 LAND"
 
 
-def test_frame_without_pose_is_skipped_by_the_previous_action(make_run) -> None:
+def test_a_missing_next_pose_drops_the_frame_instead_of_spanning_two_steps(make_run) -> None:
     run = make_run(build(CASES["log_missing"]))
     ingest = {r["frame"]: r for r in run.part("ingest", BAD).iter_rows(named=True)}
     assert ingest[10]["pose_ok"] is False
-    assert [ingest[f]["next_frame"] for f in (0, 5, 15, 20, 25)] == [5, 15, 20, 25, None]
+    assert [ingest[f]["next_frame"] for f in (0, 5, 15, 20, 25)] == [5, None, 20, 25, None]
     binning = {r["frame"]: r for r in run.part("binning", BAD).iter_rows(named=True)}
-    assert binning[5]["action_dx"] == pytest.approx(2.0, abs=1e-12)
-    assert binning[5]["bin_dx"] == 39
+    assert sorted(binning) == [0, 15, 20, 25]  # no 2 m action from 5 to 15
     assert binning[0]["bin_dx"] == binning[15]["bin_dx"] == 19
+
+
+def test_a_missing_image_frame_is_spanned_by_the_logs_own_pose(make_run) -> None:
+    """Frame 10's images are gone (no image frame at tick 10 at all) but the log still has tick 10:
+    frame 5's action is measured to that log pose, one image step, not to frame 15."""
+    def build_it(root: Path) -> None:
+        write_trajectory(root, "MapA", "good")
+        d = write_bad(root)
+        for cam in tu.CAMERAS:
+            (d / cam / "000010.png").unlink()
+
+    run = make_run(build_it)
+    assert run.fates(BAD) == {f: KEPT for f in (0, 5, 15, 20, 25)}
+    ingest = {r["frame"]: r for r in run.part("ingest", BAD).iter_rows(named=True)}
+    assert ingest[5]["next_frame"] == 10 and ingest[5]["next_px"] == pytest.approx(2.0, abs=1e-12)
+    binning = {r["frame"]: r for r in run.part("binning", BAD).iter_rows(named=True)}
+    assert binning[5]["action_dx"] == pytest.approx(1.0, abs=1e-12) and binning[5]["bin_dx"] == 19
+    run.assert_reconciled()

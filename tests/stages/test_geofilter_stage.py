@@ -1,12 +1,15 @@
 """The geometry filter through the whole pipeline: exact boundaries, side choice, region, audit.
 
-Paper rule: candidate = |bearing| > 60 deg and |yaw rate| <= eps; a candidate whose target-side
-depth minimum is > 20 m is DROPPED (lateral_clear), <= 20 m is KEPT as an evasion. Depth PNGs
-hold counts, metres = count * 100 / 255: count 51 is exactly 20.0 m, count 52 is 20.39 m.
+Paper rule: candidate = |bearing| > 60 deg and a straight-flight label, |yaw rate| <= eps (by
+default the step yaw rate: the label's own turn); a candidate whose target-side depth minimum is
+> 20 m is DROPPED (lateral_clear), <= 20 m is KEPT as an evasion. The terminal frame (LAND) is
+never a candidate. Depth PNGs hold counts, metres = count * 100 / 255: count 51 is exactly 20.0 m,
+count 52 is 20.39 m.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -19,6 +22,8 @@ from aerialvla import traveluav as tu
 from aerialvla.config import yaw_rate_eps
 
 FRAMES = (0, 5, 10, 15, 20, 25)
+CANDIDATES = FRAMES[:-1]  # frame 25 is terminal: LAND, never a straight-flight label
+TERMINAL = 25
 EPS = yaw_rate_eps("paper")  # the default "near zero" yaw rate (one yaw bin per image step)
 # Hovering at (0, 0, -20) with yaw 0, the bearing of (10, y, 0) is atan2(y, 10). No float angle in
 # radians converts to exactly 60.0 degrees; these are the closest bearings the pipeline can see.
@@ -49,7 +54,13 @@ def fates(run, traj_id: str) -> dict[int, tuple]:
 
 
 ALL_KEPT = {f: ("kept", None) for f in FRAMES}
-ALL_DROPPED = {f: ("dropped", "lateral_clear") for f in FRAMES}
+ALL_DROPPED = {f: ("dropped", "lateral_clear") for f in CANDIDATES} | {TERMINAL: ("kept", None)}
+
+
+def assert_terminal_not_candidate(run, traj_id: str) -> None:
+    row = run.ledger_row(traj_id, TERMINAL)
+    assert (row["terminal"], row["candidate"], row["status"]) == (True, False, "kept")
+    assert row["explanation"] == "not a candidate: terminal frame (LAND label)"
 
 
 # ------------------------------------------------------------------ depth threshold
@@ -64,17 +75,20 @@ def test_side_depth_exactly_20_m_is_kept_as_evasion_and_count_52_is_dropped(make
     run = make_run(build)
     assert fates(run, "MapA/at20") == ALL_KEPT
     assert fates(run, "MapA/above20") == ALL_DROPPED
-    for f in FRAMES:
+    for f in CANDIDATES:
         at, above = run.ledger_row("MapA/at20", f), run.ledger_row("MapA/above20", f)
         assert (at["candidate"], at["side"], at["evasion"], at["min_lateral_depth_m"]) == (True, "right", True, 20.0)
         assert (above["candidate"], above["side"], above["evasion"]) == (True, "right", False)
         assert above["min_lateral_depth_m"] == metres(52)
         assert above["detail"].endswith("min right depth 20.39 m > 20 m")
+        assert above["detail"] == above["explanation"]
+    for t in ("MapA/at20", "MapA/above20"):
+        assert_terminal_not_candidate(run, t)
     g = run.manifest["geofilter"]
-    assert (g["candidates"], g["dropped"], g["evasions"]) == (12, 6, 6)
-    assert run.counts("geofilter") == {"in": 12, "kept": 6, "dropped": {"lateral_clear": 6}, "quarantined": {}}
+    assert (g["candidates"], g["dropped"], g["evasions"]) == (10, 5, 5)
+    assert run.counts("geofilter") == {"in": 12, "kept": 7, "dropped": {"lateral_clear": 5}, "quarantined": {}}
     evasion = run.part("geofilter", "MapA/at20")
-    assert evasion.get_column("evasion").to_list() == [True] * 6
+    assert evasion.get_column("evasion").to_list() == [True] * 5 + [False]
     run.assert_reconciled()
 
 
@@ -89,7 +103,7 @@ def test_one_near_pixel_anywhere_makes_an_evasion(make_run) -> None:
     run = make_run(build)
     assert fates(run, "MapA/t") == {0: ("kept", None), 5: ("kept", None), 10: ("kept", None),
                                     15: ("dropped", "lateral_clear"), 20: ("dropped", "lateral_clear"),
-                                    25: ("dropped", "lateral_clear")}
+                                    25: ("kept", None)}
     run.assert_reconciled()
 
 
@@ -106,7 +120,7 @@ def test_one_near_pixel_anywhere_makes_an_evasion(make_run) -> None:
 def test_bearing_threshold_is_strict(make_run, y: float, bearing: float, candidate: bool) -> None:
     run = make_run(lambda root: hover(root, "t", (10.0, y, 0.0)))  # both sides clear (60 m)
     assert fates(run, "MapA/t") == (ALL_DROPPED if candidate else ALL_KEPT)
-    for f in FRAMES:
+    for f in CANDIDATES:
         row = run.ledger_row("MapA/t", f)
         assert row["bearing_deg"] == pytest.approx(bearing, abs=1e-12)
         assert row["candidate"] is candidate
@@ -140,23 +154,62 @@ def test_target_overhead_has_no_bearing_and_is_not_a_candidate(make_run, mcap: b
 @pytest.mark.parametrize("rate, candidate", [
     (EPS, True), (-EPS, True), (math.nextafter(EPS, math.inf), False), (-math.nextafter(EPS, math.inf), False), (0.0, True),
 ])
-def test_yaw_rate_equal_to_eps_is_a_candidate_and_just_above_is_not(make_run, rate: float, candidate: bool) -> None:
+def test_imu_yaw_rate_equal_to_eps_is_a_candidate_and_just_above_is_not(make_run, rate: float, candidate: bool) -> None:
+    """With `yaw_rate_source = "imu"` the IMU's value (written as is) decides, to the last bit."""
     # target at ~86 deg right; turning at eps for 2.5 s moves it by 18 deg at most: still > 60
-    run = make_run(lambda root: hover(root, "t", (5.0, 80.0, 0.0), yaw_rate=rate))
+    run = make_run(lambda root: hover(root, "t", (5.0, 80.0, 0.0), yaw_rate=rate),
+                   config={"geofilter": {"yaw_rate_source": "imu"}})
     assert run.manifest["geofilter"]["yaw_rate_eps_rad_s"] == EPS
+    assert run.manifest["geofilter"]["yaw_rate_source"] == "imu"
     assert fates(run, "MapA/t") == (ALL_DROPPED if candidate else ALL_KEPT)
-    for f in FRAMES:
+    for f in CANDIDATES:
         row = run.ledger_row("MapA/t", f)
-        assert row["yaw_rate"] == rate
+        assert row["yaw_rate"] == row["yaw_rate_imu"] == rate
         assert abs(row["bearing_deg"]) > 60.0
         assert row["candidate"] is candidate
     run.assert_reconciled()
 
 
+@pytest.mark.parametrize("factor, candidate", [(0.99, True), (1.01, False), (-0.99, True), (-1.01, False)])
+def test_step_yaw_rate_decides_by_default(make_run, factor: float, candidate: bool) -> None:
+    """The default rate is the label's own turn: yaw change to the pose one image step later / 0.5 s."""
+    rate = factor * EPS
+    run = make_run(lambda root: hover(root, "t", (5.0, 80.0, 0.0), yaw_rate=rate))
+    assert fates(run, "MapA/t") == (ALL_DROPPED if candidate else ALL_KEPT)
+    for f in CANDIDATES:
+        row = run.ledger_row("MapA/t", f)
+        # 5 ticks of 0.1 s at `rate`: the yaw changes by rate * 0.5 rad, so the step rate is `rate`
+        assert row["yaw_rate"] == row["yaw_rate_step"] == pytest.approx(rate, abs=1e-12)
+        assert row["candidate"] is candidate
+    assert run.ledger_row("MapA/t", TERMINAL)["yaw_rate_step"] is None  # nothing one step after the last frame
+
+
+def test_a_turning_label_is_no_straight_flight_even_when_the_imu_reads_zero(make_run) -> None:
+    """The expert's IMU reads 0 at every tick, but the yaw turns left 0.15 rad per image step (the
+    target on the right drifts further right, from 86 to 120 deg): the labels turn (dpsi -0.15 rad),
+    so under the default no frame pairs the lateral hint with straight flight."""
+    def build(root: Path) -> None:
+        d = hover(root, "t", (5.0, 80.0, 0.0), yaw_rate=-0.3)
+        for log in sorted((d / "log").glob("*.json")):
+            rec = tu.read_json(log)
+            rec["sensors"]["imu"]["angular_velocity"] = [0.0, 0.0, 0.0]
+            log.write_text(json.dumps(rec))
+
+    step = make_run(build)
+    imu = make_run(config={"geofilter": {"yaw_rate_source": "imu"}}, out="imu")
+    for f in CANDIDATES:
+        row = step.ledger_row("MapA/t", f)
+        assert (row["yaw_rate_imu"], row["candidate"]) == (0.0, False)
+        assert row["yaw_rate_step"] == pytest.approx(-0.3, abs=1e-12)
+        assert row["explanation"] == f"not a candidate: |step yaw rate| 0.3000 > eps {EPS:.4f} rad/s"
+    assert step.manifest["geofilter"]["candidates"] == 0
+    assert imu.manifest["geofilter"]["candidates"] > 0  # the instantaneous rate saw straight flight
+
+
 def test_yaw_rate_eps_from_config(make_run) -> None:
     run = make_run(lambda root: hover(root, "t", (5.0, 80.0, 0.0), yaw_rate=0.05),
-                   config={"geofilter": {"yaw_rate_eps_rad_s": 0.05}})
-    assert run.manifest["geofilter"]["yaw_rate_eps_rad_s"] == 0.05
+                   config={"geofilter": {"yaw_rate_eps_rad_s": 0.0501}})
+    assert run.manifest["geofilter"]["yaw_rate_eps_rad_s"] == 0.0501
     assert run.manifest["geofilter"]["yaw_rate_eps_source"] == "config"
     assert fates(run, "MapA/t") == ALL_DROPPED
 
@@ -173,7 +226,7 @@ def test_side_is_chosen_by_bearing_sign(make_run, target_y: float, left: float, 
     run = make_run(lambda root: write_trajectory(root, "MapA", "t", target=(5.0, target_y, 0.0),
                                                  left_depth_m=left, right_depth_m=right))
     near = metres(int(np.rint(10.0 * 2.55)))
-    for f in FRAMES:
+    for f in CANDIDATES:
         row = run.ledger_row("MapA/t", f)
         assert (row["status"], row["reason"]) == fate
         assert (row["candidate"], row["side"]) == (True, side)
@@ -206,7 +259,7 @@ def test_region_restricts_the_depth_rows(make_run, rows: slice, region: list[flo
 
     run = make_run(build, config={"geofilter": {"region": region}})
     assert run.manifest["geofilter"]["region"] == region
-    for f in FRAMES:
+    for f in CANDIDATES:
         row = run.ledger_row("MapA/t", f)
         assert (row["status"], row["reason"]) == fate
         assert row["min_lateral_depth_m"] == metres(13 if fate[0] == "kept" else 200)
@@ -229,8 +282,8 @@ def test_region_restricts_the_depth_columns(make_run) -> None:
 
 def _mixed(root: Path) -> None:
     write_trajectory(root, "MapA", "ahead")  # bearing ~27 deg: no candidate
-    write_trajectory(root, "MapA", "clear", target=(5.0, 80.0, 0.0))  # 6 dropped
-    write_trajectory(root, "MapA", "near", target=(5.0, -80.0, 0.0), left_depth_m=10.0)  # 6 evasions
+    write_trajectory(root, "MapA", "clear", target=(5.0, 80.0, 0.0))  # 5 dropped, the terminal frame kept
+    write_trajectory(root, "MapA", "near", target=(5.0, -80.0, 0.0), left_depth_m=10.0)  # 5 evasions
     broken = write_trajectory(root, "MapB", "broken")
     (broken / "frontcamera" / "000010.png").write_bytes(b"")  # quarantined at ingest: geofilter never sees it
 
@@ -238,9 +291,9 @@ def _mixed(root: Path) -> None:
 def test_drop_percent_uses_the_ingest_input(make_run) -> None:
     run = make_run(_mixed)
     t, g = run.manifest["totals"], run.manifest["geofilter"]
-    assert (t["frames_in"], run.counts("geofilter")["in"]) == (24, 23)
-    assert (g["candidates"], g["dropped"], g["evasions"]) == (12, 6, 6)
-    assert g["drop_percent_of_input"] == 25.0  # 6 * 100 / 24, not / 23 (the geofilter's own input)
+    assert (t["in"], run.counts("geofilter")["in"]) == (24, 23)
+    assert (g["candidates"], g["dropped"], g["evasions"]) == (10, 5, 5)
+    assert g["drop_percent_of_input"] == 5 * 100 / 24  # 20.833..., not / 23 (the geofilter's own input)
     run.assert_reconciled()
 
 
@@ -251,28 +304,28 @@ def test_drop_percent_is_exact(make_run) -> None:
 
     run = make_run(build)
     t, g = run.manifest["totals"], run.manifest["geofilter"]
-    assert (t["frames_in"], g["dropped"]) == (27, 6)
-    assert g["drop_percent_of_input"] == 6 * 100 / 27  # 22.22222222222222, not a rounded 22.2222
+    assert (t["in"], g["dropped"]) == (27, 5)
+    assert g["drop_percent_of_input"] == 5 * 100 / 27  # 18.51851851851852, not a rounded 18.5185
 
 
 def test_ledger_carries_the_measurements_of_dropped_frames(make_run) -> None:
     run = make_run(_mixed)
     dropped = run.ledger.filter(run.ledger["status"] == "dropped").sort("frame")
-    assert dropped.get_column("traj_id").to_list() == ["MapA/clear"] * 6
+    assert dropped.get_column("traj_id").to_list() == ["MapA/clear"] * 5
     assert set(dropped.get_column("stage").to_list()) == {"geofilter"}
     for row in dropped.iter_rows(named=True):
         log = tu.read_json(run.src / "MapA" / "clear" / "log" / f"{row['frame']:06d}.json")
         x, y, _ = log["sensors"]["state"]["position"]
         assert row["bearing_deg"] == pytest.approx(math.degrees(math.atan2(80.0 - y, 5.0 - x)), abs=1e-9)
         assert row["hint"] == "to your right"
-        assert row["yaw_rate"] == 0.0
+        assert row["yaw_rate"] == row["yaw_rate_step"] == 0.0
         assert (row["candidate"], row["side"], row["min_lateral_depth_m"], row["evasion"]) == (True, "right", 60.0, False)
-        assert row["detail"] == (f"|bearing| {abs(row['bearing_deg']):.1f} > 60 deg, |yaw rate| 0.0000 <= "
-                                 f"{EPS:.4f} rad/s, min right depth 60.00 m > 20 m")
+        assert row["detail"] == (f"DROP lateral_clear: |bearing| {abs(row['bearing_deg']):.1f} > 60 deg, |step yaw rate| "
+                                 f"0.0000 <= {EPS:.4f} rad/s, min right depth 60.00 m > 20 m")
         assert row["shard"] is None
     near = run.ledger.filter(run.ledger["traj_id"] == "MapA/near")
-    assert near.get_column("evasion").to_list() == [True] * 6
-    assert near.get_column("side").to_list() == ["left"] * 6
+    assert near.get_column("evasion").to_list() == [True] * 5 + [False]
+    assert near.get_column("side").to_list() == ["left"] * 5 + [None]
     ahead = run.ledger.filter(run.ledger["traj_id"] == "MapA/ahead")
     assert ahead.get_column("candidate").to_list() == [False] * 6
     assert ahead.get_column("min_lateral_depth_m").to_list() == [None] * 6
@@ -289,5 +342,5 @@ def test_evasion_flag_reaches_the_shards(make_run) -> None:
             rows += pq.read_table(run.out / rec["path"], columns=["traj_id", "evasion"]).to_pylist()
     evasions = sorted({r["traj_id"] for r in rows if r["evasion"]})
     assert evasions == ["MapA/near"]
-    assert sum(r["evasion"] for r in rows) == 6
-    assert "MapA/clear" not in {r["traj_id"] for r in rows}
+    assert sum(r["evasion"] for r in rows) == 5
+    assert [r for r in rows if r["traj_id"] == "MapA/clear"] == [{"traj_id": "MapA/clear", "evasion": False}]  # its LAND frame
