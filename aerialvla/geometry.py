@@ -24,7 +24,8 @@ def wrap_angle(a: ArrayLike) -> NDArray[np.float64] | float:
 
 
 def quat_norm(q: ArrayLike) -> float:
-    return float(np.linalg.norm(np.asarray(q, dtype=np.float64)))
+    x, y, z, w = map(float, q)  # scalar arithmetic: the ingest takes one per log tick
+    return math.sqrt(x * x + y * y + z * z + w * w)
 
 
 def quat_normalize(q: ArrayLike) -> Vec:
@@ -76,7 +77,13 @@ def euler_of(q: ArrayLike) -> tuple[float, float, float]:
 
 
 def yaw_of(q: ArrayLike) -> float:
-    return euler_of(q)[2]
+    """The yaw of `euler_of(q)`, in scalar arithmetic (the ingest takes one per log tick)."""
+    x, y, z, w = map(float, q)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(n) or n == 0.0:
+        raise ValueError(f"cannot normalise quaternion {[x, y, z, w]}")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:

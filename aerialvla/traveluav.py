@@ -348,7 +348,7 @@ def _floats(v: Any, n: int, what: str) -> tuple[float, ...]:
     if not isinstance(v, (list, tuple)) or len(v) != n:
         raise LayoutError(f"{what} is not a list of {n} numbers")
     try:
-        return tuple(float(x) for x in v)
+        return tuple(map(float, v))
     except (TypeError, ValueError):
         raise LayoutError(f"{what} holds a non-number") from None
 
@@ -506,28 +506,36 @@ def decode_png(data: bytes, *, grayscale: bool = False, channels: Literal["bgr",
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if not grayscale and channels == "rgb" else img
 
 
-def read_depth_counts(traj_dir: Path, root: Path, camera: str, tick: int) -> np.ndarray:
+def scan_depth_folder(traj_dir: Path, camera: str) -> dict[int, list[TickFile]]:
+    """tick -> files of `<camera>_depth/` (scan once, then read several ticks with `read_depth_counts`)."""
+    return scan_ticks(str(traj_dir / depth_dir(camera)), ".png")
+
+
+def read_depth_counts(traj_dir: Path, root: Path, camera: str, tick: int, *,
+                      listing: Mapping[int, list[TickFile]] | None = None) -> np.ndarray:
     """The uint8 counts of `<camera>_depth/<tick>.png` (metres: `decode_depth_m`); FrameInputError
     with the ledger's reason when the file is missing, duplicated, outside the root, not a
-    1-channel 8-bit PNG, or undecodable."""
+    1-channel 8-bit PNG, or undecodable. `listing`: the folder's `scan_depth_folder`, if at hand."""
     folder = traj_dir / depth_dir(camera)
-    files = list_ticks(folder, ".png").get(tick, [])
+    files = (scan_depth_folder(traj_dir, camera) if listing is None else listing).get(tick, [])
     if not files:
         missing = f"{folder.name}/ folder" if not folder.is_dir() else f"{folder.name}/{tick:06d}.png"
         raise FrameInputError("missing_depth", f"{missing} is missing")
     if len(files) > 1:
         raise FrameInputError("duplicate_frame", f"{folder.name}/ has {len(files)} files for tick {tick}")
-    path = files[0]
-    if leaves_root(root, path):
-        raise FrameInputError("path_escapes_root", f"{folder.name}/{path.name} resolves outside the source root")
+    f = files[0]
+    if leaves_root(root, f.path, is_link=f.is_link):
+        raise FrameInputError("path_escapes_root", f"{folder.name}/{f.name} resolves outside the source root")
     try:
-        header = read_png_header(path)
+        header = read_png_header(f.path)
         if header.channels != 1 or header.bit_depth != 8:
-            raise FrameInputError("depth_channels", f"{folder.name}/{path.name} has {header.channels} channel(s) at "
+            raise FrameInputError("depth_channels", f"{folder.name}/{f.name} has {header.channels} channel(s) at "
                                                     f"{header.bit_depth} bit, expected 1 at 8")
-        with open(path, "rb") as f:
-            return decode_png(f.read(), grayscale=True)
+        with open(f.path, "rb") as fh:
+            return decode_png(fh.read(), grayscale=True)
     except FrameInputError:
         raise
-    except (LayoutError, OSError) as e:
-        raise FrameInputError("decode_failed", f"{folder.name}/{path.name}: {e}") from None
+    except LayoutError as e:
+        raise FrameInputError("decode_failed", f"{folder.name}/{f.name}: {e}") from None
+    except OSError as e:
+        raise FrameInputError("decode_failed", f"{folder.name}/{f.name}: {e.strerror}") from None

@@ -25,6 +25,8 @@ from aerialvla.geometry import body_to_world, quat_from_euler
 from aerialvla.run_manifest import RunManifest
 from aerialvla.traveluav import decode_depth_m, decode_png, depth_dir, is_inside
 from pipeline.atomic import write_atomic
+from pipeline.hashing import task_id
+from pipeline.parts import part_path, read_parts
 
 APP_ID = "aerialvla-data"
 FATE_COLOURS = {
@@ -78,7 +80,7 @@ def write_recording(run_dir: Path, out_path: Path, *, source_root: Path | None =
     if max_frames is not None:
         candidates = candidates.head(max_frames)
     traj_ids = candidates.get_column("traj_id").unique(maintain_order=True).to_list()
-    ingest = _read_parts(run_dir / "stages" / "ingest" / "parts", traj_ids, _INGEST_COLUMNS)
+    ingest = _read_parts(run_dir, "ingest", traj_ids, _INGEST_COLUMNS)
     per_traj = {} if ingest.is_empty() else {
         key[0]: df for key, df in ingest.join(ledger, on=["traj_id", "frame"], how="left").sort("traj_id", "frame")
         .partition_by("traj_id", as_dict=True).items()
@@ -113,17 +115,16 @@ def _split_id(traj_id: str) -> tuple[str, str]:
     return map_name, uuid
 
 
-def _read_parts(folder: Path, traj_ids: Sequence[str], columns: Sequence[str]) -> pl.DataFrame:
-    files = sorted(folder.glob("*.parquet"))
-    if not files or not traj_ids:
-        return pl.DataFrame()
-    return pl.scan_parquet(files).select(columns).filter(pl.col("traj_id").is_in(list(traj_ids))).collect()
+def _read_parts(run_dir: Path, stage: str, traj_ids: Sequence[str], columns: Sequence[str]) -> pl.DataFrame:
+    """The given trajectories' parts of one stage (those present), as one table."""
+    ids = [task_id(t) for t in traj_ids if part_path(run_dir, stage, task_id(t)).is_file()]
+    return read_parts(run_dir, stage, ids, columns) if ids else pl.DataFrame()
 
 
 def _read_mosaics(run_dir: Path, manifest: RunManifest, traj_ids: Sequence[str]) -> dict[str, dict[int, bytes]]:
     """JPEG per (traj_id, frame): the mosaic stage's parts (every frame that got one), or, when those
     are gone, the Parquet shards (kept frames only)."""
-    df = _read_parts(run_dir / "stages" / "mosaic" / "parts", traj_ids, ["traj_id", "frame", "mosaic"])
+    df = _read_parts(run_dir, "mosaic", traj_ids, ["traj_id", "frame", "mosaic"])
     shards = [run_dir / s.path for s in manifest.shard_records("parquet")]
     if df.is_empty() and shards and traj_ids:
         df = (pl.scan_parquet(shards).select("traj_id", "frame", pl.col("image").alias("mosaic"))

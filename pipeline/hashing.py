@@ -7,7 +7,8 @@ import hashlib
 import importlib.util
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -75,13 +76,31 @@ def _inside(name: str, roots: tuple[str, ...]) -> bool:
 
 
 def _origin(name: str) -> Path | None:
+    """The source file of module `name`, found from its top-level package's folder without
+    importing anything below it (`from a.b import c` may name a module a.b.c or an attribute of
+    a.b: only an existing file decides); None when there is no such module."""
+    top, *rest = name.split(".")
+    base = _package_dir(top)
+    if base is None:
+        return None
+    if not rest:
+        return base / "__init__.py"
+    path = base.joinpath(*rest)
+    for candidate in (path.with_suffix(".py"), path / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+@lru_cache(maxsize=None)
+def _package_dir(top: str) -> Path | None:
     try:
-        spec = importlib.util.find_spec(name)
+        spec = importlib.util.find_spec(top)
     except (ImportError, ValueError):
         return None
-    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+    if spec is None or not spec.submodule_search_locations:
         return None
-    return Path(spec.origin)
+    return Path(next(iter(spec.submodule_search_locations)))
 
 
 _parsed: dict[tuple[str, int, int], list[str]] = {}
@@ -97,7 +116,7 @@ def _imports(path: Path, module: str) -> list[str]:
         is_package = path.name == "__init__.py"
         package = module if is_package else module.rpartition(".")[0]
         names: list[str] = []
-        for node in ast.walk(tree):
+        for node in _statements(tree):
             if isinstance(node, ast.Import):
                 names += [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom):
@@ -111,3 +130,15 @@ def _imports(path: Path, module: str) -> list[str]:
         _parsed[key] = [n for n in names if n]
     return _parsed[key]
 
+
+def _statements(tree: ast.AST) -> Iterator[ast.stmt]:
+    """Every statement, nested ones included (function and class bodies, if/try/with/loop blocks):
+    imports are statements, so expressions need no visit (a tenth of the nodes)."""
+    todo = list(getattr(tree, "body", []))
+    while todo:
+        node = todo.pop()
+        yield node
+        for attr in ("body", "orelse", "finalbody", "handlers", "cases"):
+            block = getattr(node, attr, None)
+            if isinstance(block, list):
+                todo += [n for n in block if isinstance(n, (ast.stmt, ast.excepthandler, ast.match_case))]

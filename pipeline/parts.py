@@ -1,7 +1,9 @@
 """Part and sidecar storage: the one module that knows where a task's results live and how they
 are written and read. The runner writes through it, the stage contract reads through it.
 
-    RUN/stages/<stage>/parts/<task>.parquet   the part: the fate of every record the task received
+    RUN/stages/<stage>/parts/<task>.arrow     the part: the fate of every record the task received
+                                              (Arrow IPC: written and read at memory speed; the
+                                              run's user-facing tables are Parquet)
     RUN/stages/<stage>/parts/<task>.json      its sidecar: fingerprint, the part's size and sha256,
                                               fate counts, the task's summary
     RUN/stages/<stage>/manifest.json, _SUCCESS   written by the runner when the stage completes
@@ -20,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 import os
 from collections.abc import Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -28,11 +29,13 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import orjson
 import polars as pl
 
 from pipeline.atomic import write_bytes_atomic, write_json_atomic
 
 SUCCESS = "_SUCCESS"
+PART_SUFFIX = ".arrow"
 STAGE_MANIFEST = "manifest.json"
 
 
@@ -45,17 +48,25 @@ def stage_dir(out_dir: Path, stage: str) -> Path:
 
 
 def part_path(out_dir: Path, stage: str, task_id: str) -> Path:
-    return stage_dir(out_dir, stage) / "parts" / f"{task_id}.parquet"
+    return stage_dir(out_dir, stage) / "parts" / f"{task_id}{PART_SUFFIX}"
 
 
 def sidecar_path(out_dir: Path, stage: str, task_id: str) -> Path:
     return stage_dir(out_dir, stage) / "parts" / f"{task_id}.json"
 
 
-def parquet_bytes(df: pl.DataFrame) -> bytes:
+def part_bytes(df: pl.DataFrame) -> bytes:
+    """A part's bytes: an uncompressed Arrow IPC file (a Parquet part cost about a millisecond per
+    stage and trajectory to encode; the mosaics it holds are JPEG and do not compress anyway)."""
     buf = io.BytesIO()
-    df.write_parquet(buf, compression="zstd", compression_level=1, statistics=False)
+    df.write_ipc(buf, compression="uncompressed")
     return buf.getvalue()
+
+
+def _read(path: Path, columns: Sequence[str] | None) -> pl.DataFrame:
+    # the bytes, not the path: a part replaced by a rerun must never be read through an old mapping
+    with open(path, "rb") as f:
+        return pl.read_ipc(io.BytesIO(f.read()), columns=None if columns is None else list(columns))
 
 
 # ---------------------------------------------------------------- in-memory hand-over within a chain
@@ -108,7 +119,7 @@ _committer = _Committer()
 def commit_part(out_dir: Path, stage: str, task_id: str, part: pl.DataFrame, sidecar: dict[str, Any]) -> dict[str, Any]:
     """Write a task's part and then its sidecar (`sidecar` plus the part's size and sha256);
     returns the full sidecar. The write completes in the background (see `wait_for_commits`)."""
-    data = parquet_bytes(part)
+    data = part_bytes(part)
     side = sidecar | {"part_bytes": len(data), "part_sha256": hashlib.sha256(data).hexdigest()}
     if _memory is not None:
         _memory[(stage, task_id)] = (part, side)
@@ -126,7 +137,15 @@ def read_part(out_dir: Path, stage: str, task_id: str, columns: Sequence[str] | 
     held = _memory.get((stage, task_id)) if _memory is not None else None
     if held is not None:
         return held[0] if columns is None else held[0].select(columns)
-    return pl.read_parquet(part_path(out_dir, stage, task_id), columns=None if columns is None else list(columns))
+    return _read(part_path(out_dir, stage, task_id), columns)
+
+
+def read_columns(out_dir: Path, stage: str, task_id: str, columns: Sequence[str]) -> dict[str, list[Any]]:
+    """Columns of one part as Python lists: what a stage's row loop wants, without a table
+    operation per step (each costs a fraction of a millisecond: per task and stage, that adds up)."""
+    held = _memory.get((stage, task_id)) if _memory is not None else None
+    df = held[0] if held is not None else _read(part_path(out_dir, stage, task_id), columns)
+    return {c: df.get_column(c).to_list() for c in columns}
 
 
 def read_parts(out_dir: Path, stage: str, task_ids: Sequence[str], columns: Sequence[str]) -> pl.DataFrame | None:
@@ -134,8 +153,7 @@ def read_parts(out_dir: Path, stage: str, task_ids: Sequence[str], columns: Sequ
     None when there are no tasks."""
     if not task_ids:
         return None
-    files = [part_path(out_dir, stage, t) for t in task_ids]
-    return pl.read_parquet(files, columns=list(columns))
+    return pl.concat([_read(part_path(out_dir, stage, t), columns) for t in task_ids], how="vertical")
 
 
 def read_sidecar(out_dir: Path, stage: str, task_id: str) -> dict[str, Any] | None:
@@ -144,8 +162,8 @@ def read_sidecar(out_dir: Path, stage: str, task_id: str) -> dict[str, Any] | No
         return held[1]
     try:
         with open(sidecar_path(out_dir, stage, task_id), "rb") as f:
-            return json.loads(f.read())
-    except (OSError, json.JSONDecodeError):
+            return orjson.loads(f.read())
+    except (OSError, orjson.JSONDecodeError):
         return None
 
 
@@ -169,5 +187,5 @@ def remove_orphans(out_dir: Path, stage: str, keep: set[str]) -> None:
     parts = stage_dir(out_dir, stage) / "parts"
     if parts.is_dir():
         for p in parts.iterdir():
-            if p.suffix in (".parquet", ".json") and p.stem not in keep:
+            if p.suffix in (PART_SUFFIX, ".json") and p.stem not in keep:
                 p.unlink()

@@ -62,6 +62,9 @@ class RunContext:
     def read_part(self, stage: str, task_id: str, columns: Sequence[str] | None = None) -> pl.DataFrame:
         return parts.read_part(self.out_dir, stage, task_id, columns)
 
+    def read_columns(self, stage: str, task_id: str, columns: Sequence[str]) -> dict[str, list[Any]]:
+        return parts.read_columns(self.out_dir, stage, task_id, columns)
+
     def read_sidecar(self, stage: str, task_id: str) -> dict[str, Any] | None:
         return parts.read_sidecar(self.out_dir, stage, task_id)
 

@@ -14,7 +14,7 @@ import polars as pl
 
 from aerialvla.actions import AXES, N_BINS, action_text, body_offsets, preset, quantize, zero_bins
 from pipeline.stage import KEPT, RunContext, Task, TaskResult
-from stages.common import TrajectoryStage, kept, part
+from stages.common import TrajectoryStage, by_frame, kept_frames, part
 
 SCHEMA = {
     "action_dx": pl.Float64, "action_dz": pl.Float64, "action_dpsi": pl.Float64,
@@ -33,13 +33,13 @@ class BinningStage(TrajectoryStage):
 
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         space = preset(ctx.config["binning"]["preset"])
-        frames = kept(ctx, "geofilter", task.id, []).select("traj_id", "frame").join(
-            ctx.read_part("ingest", task.id, ["traj_id", "frame", *POSES]), on=["traj_id", "frame"], how="left")
+        poses = by_frame(ctx, "ingest", task.id, POSES)
         rows: list[dict[str, Any]] = []
         hist = np.zeros((3, N_BINS), dtype=np.int64)
         clips = {a: {"low": 0, "high": 0} for a in AXES}
         zero = np.array(zero_bins(space))
-        for traj_id, frame, x0, y0, z0, yaw0, land, x1, y1, z1, yaw1 in frames.select("traj_id", "frame", *POSES).iter_rows():
+        for frame in kept_frames(ctx, "geofilter", task.id):
+            x0, y0, z0, yaw0, land, x1, y1, z1, yaw1 = poses[frame]
             if land:
                 values, bins, low, high = (0.0, 0.0, 0.0), zero, np.zeros(3, bool), np.zeros(3, bool)
             else:
@@ -50,7 +50,7 @@ class BinningStage(TrajectoryStage):
                 clips[axis]["low"] += int(low[i])
                 clips[axis]["high"] += int(high[i])
             rows.append({
-                "traj_id": traj_id, "frame": frame,
+                "traj_id": task.key, "frame": frame,
                 "action_dx": values[0], "action_dz": values[1], "action_dpsi": values[2],
                 "bin_dx": int(bins[0]), "bin_dz": int(bins[1]), "bin_dpsi": int(bins[2]),
                 "action_text": action_text(bins, bool(land)), "land": bool(land),

@@ -33,11 +33,18 @@ class TrajectoryStage(CurationStage):
         return [t for t in plan_sources(ctx) if not t.payload.get("error")]
 
 
-def kept(ctx: RunContext, stage: str, task_id: str, columns: Sequence[str] | None = None) -> pl.DataFrame:
-    """Rows the given stage kept for this task (what the next stage receives)."""
-    cols = None if columns is None else list(dict.fromkeys([*KEY, "status", *columns]))
-    df = ctx.read_part(stage, task_id, cols)
-    return df.filter(pl.col("status") == KEPT)
+def kept_frames(ctx: RunContext, stage: str, task_id: str) -> list[int]:
+    """Frames the given stage kept for this task, in part order (what the next stage receives)."""
+    c = ctx.read_columns(stage, task_id, ["frame", "status"])
+    return [f for f, s in zip(c["frame"], c["status"]) if s == KEPT]
+
+
+def by_frame(ctx: RunContext, stage: str, task_id: str, columns: Sequence[str]) -> dict[int, tuple[Any, ...]]:
+    """frame -> the given columns' values in one stage's part."""
+    c = ctx.read_columns(stage, task_id, ["frame", *columns])
+    return dict(zip(c["frame"], zip(*(c[k] for k in columns))))
+
+
 
 
 def part(rows: list[dict[str, Any]], schema: Mapping[str, pl.DataType]) -> pl.DataFrame:

@@ -12,10 +12,10 @@ import polars as pl
 
 from aerialvla.errors import FrameInputError
 from aerialvla.geofilter import FilterParams, decide
-from aerialvla.traveluav import read_depth_counts
+from aerialvla.traveluav import read_depth_counts, scan_depth_folder
 from pipeline.parts import STAGE_MANIFEST
 from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Task, TaskResult
-from stages.common import TrajectoryStage, kept, part
+from stages.common import TrajectoryStage, by_frame, part
 
 SCHEMA = {"yaw_rate": pl.Float64, "candidate": pl.Boolean, "side": pl.String, "min_lateral_depth_m": pl.Float64,
           "evasion": pl.Boolean, "explanation": pl.String}
@@ -31,16 +31,24 @@ class GeofilterStage(TrajectoryStage):
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         p = FilterParams.from_config(ctx.config["geofilter"])
         traj_dir = Path(os.path.join(ctx.source_root, task.payload["rel"]))
-        rate = RATE_COLUMN[p.yaw_rate_source]
-        frames = kept(ctx, "hints", task.id, ["bearing_deg"]).join(
-            ctx.read_part("ingest", task.id, ["traj_id", "frame", rate, "terminal"]), on=["traj_id", "frame"], how="left")
+        ingest = by_frame(ctx, "ingest", task.id, [RATE_COLUMN[p.yaw_rate_source], "terminal"])
+        hints = ctx.read_columns("hints", task.id, ["frame", "status", "bearing_deg"])
+        listings: dict[str, dict[int, list]] = {}  # each side's depth folder, scanned once per trajectory
+
+        def side_depth(side: str, tick: int):
+            camera = f"{side}camera"
+            if camera not in listings:
+                listings[camera] = scan_depth_folder(traj_dir, camera)
+            return read_depth_counts(traj_dir, ctx.source_root, camera, tick, listing=listings[camera])
+
         rows: list[dict[str, Any]] = []
-        for traj_id, frame, bearing, yaw_rate, terminal in frames.select(
-                "traj_id", "frame", "bearing_deg", rate, "terminal").iter_rows():
-            row: dict[str, Any] = {"traj_id": traj_id, "frame": frame, "yaw_rate": yaw_rate}
+        for frame, status, bearing in zip(hints["frame"], hints["status"], hints["bearing_deg"]):
+            if status != KEPT:
+                continue
+            yaw_rate, terminal = ingest[frame]
+            row: dict[str, Any] = {"traj_id": task.key, "frame": frame, "yaw_rate": yaw_rate}
             try:
-                d = decide(bearing, yaw_rate, lambda side, tick=frame: read_depth_counts(traj_dir, ctx.source_root, f"{side}camera", tick),
-                           p, terminal=bool(terminal))
+                d = decide(bearing, yaw_rate, lambda side, tick=frame: side_depth(side, tick), p, terminal=bool(terminal))
             except FrameInputError as e:
                 rows.append(row | {"candidate": True, "status": QUARANTINED, "reason": e.reason, "detail": e.detail,
                                    "explanation": f"QUARANTINE {e.reason}: {e.detail}"})

@@ -20,7 +20,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import polars as pl
 
 from aerialvla import traveluav as tu
@@ -145,7 +144,7 @@ def _traj_fields(status: str, reason: str | None, detail: str | None, n: int, ke
 def _frame(rows: list[dict[str, Any]]) -> pl.DataFrame:
     if not rows:
         return pl.DataFrame(schema=SCHEMA)
-    return pl.DataFrame({k: [r.get(k) for r in rows] for k in SCHEMA}, schema=SCHEMA).sort("frame")
+    return pl.DataFrame({k: [r.get(k) for r in rows] for k in SCHEMA}, schema=SCHEMA)  # rows come in frame order
 
 
 def _discover_frames(traj_dir: str) -> dict[int, dict[str, list[tu.TickFile]]]:
@@ -315,9 +314,10 @@ def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[s
 
 def _pose_columns(lt: tu.LogTick, yaw: float, rate: tuple[float, str]) -> dict[str, Any]:
     x, y, z = lt.position
-    q = np.asarray(lt.orientation) / quat_norm(lt.orientation)
-    return {"pose_ok": True, "px": x, "py": y, "pz": z, "qx": float(q[0]), "qy": float(q[1]), "qz": float(q[2]),
-            "qw": float(q[3]), "yaw": yaw, "yaw_rate_imu": rate[0], "yaw_rate_imu_source": rate[1]}
+    n = quat_norm(lt.orientation)
+    qx, qy, qz, qw = (v / n for v in lt.orientation)
+    return {"pose_ok": True, "px": x, "py": y, "pz": z, "qx": qx, "qy": qy, "qz": qz, "qw": qw,
+            "yaw": yaw, "yaw_rate_imu": rate[0], "yaw_rate_imu_source": rate[1]}
 
 
 def _view_error(views: dict[str, list[tu.TickFile]], tick: int, missing_cams: list[str], root: Path,

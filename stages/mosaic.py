@@ -11,7 +11,7 @@ from aerialvla.errors import LayoutError
 from aerialvla.mosaic import mosaic_jpeg
 from aerialvla.traveluav import decode_png
 from pipeline.stage import KEPT, QUARANTINED, RunContext, Task, TaskResult
-from stages.common import TrajectoryStage, kept, part
+from stages.common import TrajectoryStage, part
 
 
 class MosaicStage(TrajectoryStage):
@@ -21,11 +21,13 @@ class MosaicStage(TrajectoryStage):
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         cfg = ctx.config["mosaic"]
         size, mode, quality = cfg["size"], cfg["mode"], cfg["quality"]
-        frames = kept(ctx, "ingest", task.id, ["front_png", "down_png"])
+        c = ctx.read_columns("ingest", task.id, ["frame", "status", "front_png", "down_png"])
         traj_dir = os.path.join(ctx.source_root, task.payload["rel"])
         rows: list[dict[str, Any]] = []
-        for traj_id, frame, front, down in frames.select("traj_id", "frame", "front_png", "down_png").iter_rows():
-            row: dict[str, Any] = {"traj_id": traj_id, "frame": frame}
+        for frame, status, front, down in zip(c["frame"], c["status"], c["front_png"], c["down_png"]):
+            if status != KEPT:
+                continue
+            row: dict[str, Any] = {"traj_id": task.key, "frame": frame}
             views = []
             for name in (front, down):
                 try:

@@ -19,10 +19,11 @@ import pyarrow.parquet as pq
 from aerialvla.shard_schema import METADATA_KEY, SHARD_SCHEMA, content_config, shard_metadata
 from pipeline.atomic import write_atomic
 from pipeline.hashing import file_record, stable_hash, task_id
+from pipeline import parts
 from pipeline.parts import part_sha256
 from pipeline.stage import KEPT, RunContext, Task, TaskResult
 from stages import STAGE_ORDER
-from stages.common import CurationStage, kept
+from stages.common import CurationStage
 from stages.sources import plan_sources
 
 READS = STAGE_ORDER[: STAGE_ORDER.index("shards")]  # every per-trajectory stage before this one
@@ -32,21 +33,28 @@ def shard_name(index: int) -> str:
     return f"shard-{index:05d}"
 
 
-def load_rows(ctx: RunContext, tid: str, frames: set[int] | None = None) -> pl.DataFrame:
-    """One trajectory's kept frames, joined across stages into shard columns, ordered by frame."""
+# columns each stage contributes to a shard row
+_FROM = {
+    "binning": ["action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi", "action_text", "land"],
+    "ingest": ["map", "uuid", "frame_index", "timestamp_s", "description", "split", "difficulty", "px", "py", "pz",
+               "qx", "qy", "qz", "qw", "yaw", "target_x", "target_y", "target_z"],
+    "mosaic": ["mosaic"],
+    "hints": ["prompt", "hint", "bearing_deg"],
+    "geofilter": ["evasion"],
+}
+
+
+def load_rows(ctx: RunContext, segments: list[list[Any]]) -> pl.DataFrame:
+    """The shard's rows: each [task id, traj_id, frames] segment's frames, in segment then frame
+    order, joined across the stages' parts into shard columns (one read per stage for the shard)."""
     on = ["traj_id", "frame"]
-    df = kept(ctx, "binning", tid, ["action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi", "action_text", "land"])
-    if frames is not None:
-        df = df.filter(pl.col("frame").is_in(sorted(frames)))
-    ingest = ctx.read_part("ingest", tid, ["traj_id", "map", "uuid", "frame", "frame_index", "timestamp_s", "description",
-                                           "split", "difficulty", "px", "py", "pz", "qx", "qy", "qz", "qw", "yaw",
-                                           "target_x", "target_y", "target_z"])
-    df = (df.drop("status")
-          .join(ingest, on=on, how="left")
-          .join(ctx.read_part("mosaic", tid, [*on, "mosaic"]), on=on, how="left")
-          .join(ctx.read_part("hints", tid, [*on, "prompt", "hint", "bearing_deg"]), on=on, how="left")
-          .join(ctx.read_part("geofilter", tid, [*on, "evasion"]), on=on, how="left"))
-    return df.sort("frame").select(
+    tids = [tid for tid, _, _ in segments]
+    df = pl.DataFrame({"traj_id": [key for _, key, frames in segments for _ in frames],
+                       "frame": [f for _, _, frames in segments for f in frames]},
+                      schema={"traj_id": pl.String, "frame": pl.Int64}).with_row_index("_row")
+    for stage, cols in _FROM.items():
+        df = df.join(parts.read_parts(ctx.out_dir, stage, tids, [*on, *cols]), on=on, how="left")
+    return df.sort("_row").select(
         "traj_id", "map", "uuid", "frame", "frame_index", "timestamp_s", pl.col("mosaic").alias("image"), "prompt", "hint",
         "description", "bearing_deg", "action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi", "action_text",
         "land", pl.col("evasion").fill_null(False), "split", "difficulty",
@@ -103,7 +111,7 @@ class ShardsStage(CurationStage):
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         p = task.payload
         meta = shard_metadata(ctx.config)
-        table = pl.concat([load_rows(ctx, tid, set(frames)) for tid, _, frames in p["segments"]], how="vertical")
+        table = load_rows(ctx, p["segments"])
         arrow = table.to_arrow().cast(SHARD_SCHEMA)
         pq_path = ctx.out_dir / p["parquet"]
         write_atomic(pq_path, lambda tmp: _write_parquet(arrow, tmp, meta))

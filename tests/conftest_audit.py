@@ -25,6 +25,8 @@ import pyarrow.parquet as pq
 
 from aerialvla.config import resolve
 from aerialvla.traveluav import encode_depth_uint8
+from pipeline.hashing import task_id
+from pipeline.parts import part_path
 
 EPS = 2 * math.pi / 98 / 0.5  # the paper preset's derived epsilon: one yaw bin per image step
 REGION = [0.25, 0.75, 0.0, 1.0]
@@ -164,8 +166,10 @@ def make_run(root: Path) -> Path:
                                           "status", "reason", "detail")})
     for stage, rows in (("ingest", ingest), ("mosaic", mosaic), ("geofilter", geo)):
         df = pl.DataFrame(rows, infer_schema_length=None)
-        for i, traj in enumerate(sorted(df["traj_id"].unique())):
-            _write_parquet(run / "stages" / stage / "parts" / f"task{i}.parquet", df.filter(pl.col("traj_id") == traj))
+        for traj in sorted(df["traj_id"].unique()):
+            path = part_path(run, stage, task_id(traj))
+            path.parent.mkdir(parents=True, exist_ok=True)
+            df.filter(pl.col("traj_id") == traj).write_ipc(path)
 
     # source depth PNGs of the candidates: 100 m everywhere except the min inside the region
     for (traj, frame), (side, depth) in CANDIDATES.items():

@@ -126,7 +126,7 @@ def test_changing_shard_size_reruns_only_the_shards_stage(make_run) -> None:
     assert sorted(shard_files(second.out)) == [f"shards/{fmt}/train/shard-0000{i}.{fmt}" for fmt in ("mcap", "parquet") for i in range(3)]
     parts = sorted(p.name for p in (second.out / "stages" / "shards" / "parts").iterdir())
     ids = sorted(task_id(f"train/shard-0000{i}") for i in range(3))
-    assert parts == sorted([f"{i}.json" for i in ids] + [f"{i}.parquet" for i in ids])
+    assert parts == sorted([f"{i}.json" for i in ids] + [f"{i}.arrow" for i in ids])
     assert [pq.ParquetFile(second.out / f"shards/parquet/train/shard-0000{i}.parquet").metadata.num_rows for i in range(3)] == [8, 8, 2]
     assert set(second.ledger.get_column("shard").to_list()) == {f"shards/parquet/train/shard-0000{i}.parquet" for i in range(3)}
     assert [r["path"] for r in second.manifest["shards"]] == [
@@ -153,7 +153,7 @@ def test_adding_and_removing_trajectories(make_run) -> None:
     assert sorted(set(third.ledger.get_column("traj_id").to_list())) == ["MapA/t0", "MapA/t2", "MapB/t3"]
     assert third.trajectories.get_column("traj_id").to_list() == ["MapA/t0", "MapA/t2", "MapB/t3"]
     for stage in STAGE_ORDER[:-1]:  # the removed trajectory's parts are gone from every stage
-        assert not (third.out / "stages" / stage / "parts" / f"{task_id('MapA/t1')}.parquet").exists(), stage
+        assert not (third.out / "stages" / stage / "parts" / f"{task_id('MapA/t1')}.arrow").exists(), stage
     third.assert_reconciled()
     assert third.shard_hashes() == make_run(out="fresh").shard_hashes()
 
@@ -221,7 +221,7 @@ def test_rerun_removes_temporaries_of_a_killed_run(make_run) -> None:
     """What a SIGKILL leaves behind (write_atomic's '.<name>.<pid>.tmp') must not outlive the
     next run anywhere in the run folder: shards/ is what users upload."""
     first = make_run(three)
-    stale = [first.out / "stages" / "mosaic" / "parts" / ".0123456789abcdef.parquet.999999.tmp",
+    stale = [first.out / "stages" / "mosaic" / "parts" / ".0123456789abcdef.arrow.999999.tmp",
              first.out / "shards" / "parquet" / "train" / ".shard-00000.parquet.999999.tmp",
              first.out / "shards" / "mcap" / "train" / ".shard-00001.mcap.999999.tmp",
              first.out / ".ledger.parquet.999999.tmp"]
@@ -301,8 +301,8 @@ def test_sigkill_at_any_point_then_resume_is_byte_identical(tmp_path: Path) -> N
     start = time.monotonic()
     points = [
         ("0.5 s", lambda: time.monotonic() - start > 0.5),
-        ("first mosaic part", lambda: any((out / "stages" / "mosaic" / "parts").glob("*.parquet"))),
-        ("first geofilter part", lambda: any((out / "stages" / "geofilter" / "parts").glob("*.parquet"))),
+        ("first mosaic part", lambda: any((out / "stages" / "mosaic" / "parts").glob("*.arrow"))),
+        ("first geofilter part", lambda: any((out / "stages" / "geofilter" / "parts").glob("*.arrow"))),
         ("first shard temp or shard", lambda: any((out / "shards").rglob("*")) if (out / "shards").exists() else False),
         ("first final shard", lambda: any((out / "shards").rglob("shard-*")) if (out / "shards").exists() else False),
         ("3.0 s", lambda: time.monotonic() - start > 3.0),

@@ -111,7 +111,7 @@ def test_depth_image_and_region(rrd: Path) -> None:
 def test_mosaics_from_the_stage_parts(run: Path, rrd: Path) -> None:
     data = read_rrd(rrd)
     mosaics = dict(data[(f"{A}/mosaic", "EncodedImage:blob")])
-    parts = pl.read_parquet(run / "stages" / "mosaic" / "parts" / "*.parquet")
+    parts = pl.concat([pl.read_ipc(p.read_bytes()) for p in sorted((run / "stages" / "mosaic" / "parts").glob("*.arrow"))])
     want = parts.filter((pl.col("traj_id") == TRAJ_A) & (pl.col("frame") == 20))["mosaic"][0]
     assert bytes(mosaics[20][0]) == want
     assert sorted(mosaics) == [0, 5, 10, 15, 20, 25, 30, 40, 45]  # frame 35 failed the mosaic stage

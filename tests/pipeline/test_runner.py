@@ -87,7 +87,7 @@ def test_removed_inputs_leave_no_parts_and_downstream_needs_upstream(src: Path) 
     (src / "src" / "b.txt").unlink()
     run_stage(Numbers(), ctx, executor=INLINE, progress=False)
     assert sorted(p.name for p in (ctx.stage_dir("numbers") / "parts").iterdir()) == sorted(
-        [f"{task_id('a.txt')}.parquet", f"{task_id('a.txt')}.json"])
+        [f"{task_id('a.txt')}.arrow", f"{task_id('a.txt')}.json"])
     r = run_stage(Downstream(), ctx, executor=INLINE, progress=False)
     assert not r.skipped and r.manifest["counts"]["in"] == 4
 
