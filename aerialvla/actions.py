@@ -63,7 +63,8 @@ def is_terminal(frames_after: int, land_frames: int) -> bool:
 
 def body_offsets(p0: ArrayLike, yaw0: float, p1: ArrayLike, yaw1: float) -> tuple[float, float, float]:
     """(dx, dz, dpsi) from pose 0 to pose 1, in the heading frame of pose 0 (see the module note)."""
-    d = world_to_heading(yaw0, np.asarray(p1, dtype=np.float64) - np.asarray(p0, dtype=np.float64))
+    (x0, y0, z0), (x1, y1, z1) = map(float, p0), map(float, p1)  # type: ignore[misc]
+    d = world_to_heading(yaw0, (x1 - x0, y1 - y0, z1 - z0))
     return float(d[0]), float(d[2]), float(wrap_angle(yaw1 - yaw0))
 
 

@@ -8,7 +8,6 @@ import importlib.util
 import json
 import os
 from collections.abc import Iterator, Sequence
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -92,7 +91,6 @@ def _origin(name: str) -> Path | None:
     return None
 
 
-@lru_cache(maxsize=None)
 def _package_dir(top: str) -> Path | None:
     try:
         spec = importlib.util.find_spec(top)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from aerialvla.actions import AXES, N_BINS, action_text, body_offsets, preset, quantize, zero_bins
+from aerialvla.actions import AXES, N_BINS, action_text, body_offsets, preset, quantize
 from pipeline.stage import KEPT, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, by_frame, kept_frames, part
 
@@ -34,27 +34,24 @@ class BinningStage(TrajectoryStage):
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         space = preset(ctx.config["binning"]["preset"])
         poses = by_frame(ctx, "ingest", task.id, POSES)
-        rows: list[dict[str, Any]] = []
+        frames = kept_frames(ctx, "geofilter", task.id)
+        lands = [bool(poses[f][4]) for f in frames]
+        # the zero action of a LAND frame quantizes to the zero bins ("00 49 49"), never clipped
+        values = [(0.0, 0.0, 0.0) if land else body_offsets(poses[f][0:3], poses[f][3], poses[f][5:8], poses[f][8])
+                  for f, land in zip(frames, lands)]
+        bins, low, high = quantize(np.array(values, dtype=np.float64).reshape(-1, 3), space)  # one call per trajectory
         hist = np.zeros((3, N_BINS), dtype=np.int64)
-        clips = {a: {"low": 0, "high": 0} for a in AXES}
-        zero = np.array(zero_bins(space))
-        for frame in kept_frames(ctx, "geofilter", task.id):
-            x0, y0, z0, yaw0, land, x1, y1, z1, yaw1 = poses[frame]
-            if land:
-                values, bins, low, high = (0.0, 0.0, 0.0), zero, np.zeros(3, bool), np.zeros(3, bool)
-            else:
-                values = body_offsets((x0, y0, z0), yaw0, (x1, y1, z1), yaw1)
-                bins, low, high = quantize(values, space)
-            hist[(0, 1, 2), bins] += 1
-            for i, axis in enumerate(AXES):
-                clips[axis]["low"] += int(low[i])
-                clips[axis]["high"] += int(high[i])
+        for i in range(3):
+            hist[i] = np.bincount(bins[:, i], minlength=N_BINS)
+        clips = {ax: {"low": int(low[:, i].sum()), "high": int(high[:, i].sum())} for i, ax in enumerate(AXES)}
+        rows: list[dict[str, Any]] = []
+        for f, land, v, b, lo, hi in zip(frames, lands, values, bins.tolist(), low.tolist(), high.tolist()):
             rows.append({
-                "traj_id": task.key, "frame": frame,
-                "action_dx": values[0], "action_dz": values[1], "action_dpsi": values[2],
-                "bin_dx": int(bins[0]), "bin_dz": int(bins[1]), "bin_dpsi": int(bins[2]),
-                "action_text": action_text(bins, bool(land)), "land": bool(land),
-                "clip_low": [ax for ax, c in zip(AXES, low) if c], "clip_high": [ax for ax, c in zip(AXES, high) if c],
+                "traj_id": task.key, "frame": f,
+                "action_dx": v[0], "action_dz": v[1], "action_dpsi": v[2],
+                "bin_dx": b[0], "bin_dz": b[1], "bin_dpsi": b[2],
+                "action_text": action_text(b, land), "land": land,
+                "clip_low": [ax for ax, c in zip(AXES, lo) if c], "clip_high": [ax for ax, c in zip(AXES, hi) if c],
                 "status": KEPT,
             })
         summary = {"bins": {ax: hist[i].tolist() for i, ax in enumerate(AXES)}, "clips": clips,

@@ -119,9 +119,11 @@ class ShardsStage(CurationStage):
             from aerialvla.mcap_io import McapShardWriter
 
             def write_mcap(tmp: Path) -> None:
+                columns = table.to_dict(as_series=False)  # plain lists: cheaper than a dict per row from polars
+                names = list(columns)
                 with McapShardWriter(tmp, metadata=meta) as writer:
-                    for row in table.iter_rows(named=True):
-                        writer.write_row(row)
+                    for values in zip(*columns.values()):
+                        writer.write_row(dict(zip(names, values)))
 
             write_atomic(ctx.out_dir / p["mcap"], write_mcap)
         out = table.select("traj_id", "frame").with_columns(
@@ -160,6 +162,8 @@ def _shard_task(split: str, index: int, segments: list[list[Any]], mcap: bool) -
 def _write_parquet(table: pa.Table, path: Path, meta: Mapping[str, Any]) -> None:
     schema = table.schema.with_metadata({METADATA_KEY: json.dumps(meta, sort_keys=True).encode()})
     # Row groups of ~256 frames: a reader can fetch one frame without reading the whole shard.
-    pq.write_table(table.replace_schema_metadata(schema.metadata), path, compression="zstd", row_group_size=256,
+    # zstd for every column but the JPEG images, which do not compress (it would only cost time).
+    codecs = {f.name: "none" if f.name == "image" else "zstd" for f in table.schema}
+    pq.write_table(table.replace_schema_metadata(schema.metadata), path, compression=codecs, row_group_size=256,
                    write_page_checksum=True,
                    use_dictionary=["traj_id", "map", "uuid", "hint", "split", "difficulty", "description", "prompt"])

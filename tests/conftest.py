@@ -32,7 +32,7 @@ from stages import STAGE_ORDER, all_stages
 def run_config(overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The factory's small-view config plus `overrides`, resolved as the CLI resolves it."""
     cfg = resolve(test_config(**dict(overrides or {})))
-    cfg["name"] = "test"
+    cfg["name"] = cfg["name"] or "test"
     return cfg
 
 
