@@ -387,8 +387,9 @@ def _curation(run: _Run, geo: Mapping[str, Any]) -> str:
     out = ["## Curation"]
 
     ds = m.dataset
-    src = [(k, f"`{v}`") for k, v in (("license", ds.license), ("name", ds.name), ("source", ds.source),
-                                      ("spawn_areas", ds.spawn_areas), ("splits", ds.splits))]
+    src = [(k, f"`{v}`" if v is not None else "(none)") for k, v in (
+        ("license", ds.license), ("name", ds.name), ("source", ds.source), ("spawn_areas", ds.spawn_areas),
+        ("splits", ds.splits))]
     out += ["### Sources", _table(("field", "value"), src)]
     out += ["### Toolkit and config", _table(("field", "value"), [
         ("toolkit", f"{m.toolkit_name} {m.toolkit_version}"),

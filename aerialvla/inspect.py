@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,7 @@ import pyarrow.parquet as pq
 from aerialvla.errors import FrameIndexError, ShardFormatError
 from aerialvla.mcap_io import LABEL_COLUMNS, LABELS_TOPIC, iter_mcap_labels, labels_from_row, read_mcap_frame, read_mcap_summary
 from aerialvla.shard_schema import METADATA_KEY
+from pipeline.atomic import write_bytes_atomic
 
 CONTENT_COLUMNS = ("traj_id", "hint", "bin_dx", "bin_dz", "bin_dpsi", "land", "evasion", "split", "difficulty")
 N_BINS = 99
@@ -233,14 +234,9 @@ def _write_png_atomic(path: Path, image: np.ndarray) -> None:
     ok, data = cv2.imencode(".png", image)
     if not ok:
         raise ShardFormatError(f"{path}: PNG encoding failed")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as out:
-            out.write(data.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    if not path.parent.is_dir():  # an export names a file in an existing folder: no folder is created
+        raise FileNotFoundError(errno.ENOENT, os.strerror(errno.ENOENT), str(path.parent))
+    write_bytes_atomic(path, data.tobytes(), durable=False)
 
 
 # ---------------------------------------------------------------- text output
