@@ -11,6 +11,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
+from aerialvla.geometry import wrap_angle
+
 EASY_MAX_PATH_M = 250.0  # the benchmark's rule: full ground-truth path length <= 250 m is easy
 
 
@@ -50,8 +52,6 @@ def instantaneous_yaw_rates(ticks: Sequence[int], yaws: Sequence[float], imu_rat
     yaws over their tick gap ("orientation"; one-sided at the ends), 0 for a lone sample ("none").
     This is the filter's optional `imu` rate; the default decides on the label's own turn
     (`aerialvla.actions.step_yaw_rate`)."""
-    from aerialvla.geometry import wrap_angle
-
     out: list[tuple[float, str]] = []
     n = len(ticks)
     for i, w in enumerate(imu_rates):
