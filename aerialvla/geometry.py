@@ -1,8 +1,10 @@
 """NED geometry and quaternions: the single source of every frame convention in the project.
 
 World frame: AirSim NED (x north, y east, z down; 30 m altitude is z = -30). Body frame: x forward,
-y right, z down. Quaternions are numpy arrays in (x, y, z, w) order, as TravelUAV logs store them.
-Yaw is the rotation about +z (down): positive turns right, clockwise seen from above.
+y right, z down, rotated by the full attitude (roll, pitch, yaw). Heading frame: the body frame
+without roll and pitch (x forward level, y right level, z down along the world's z), i.e. the world
+frame rotated by yaw alone. Quaternions are numpy arrays in (x, y, z, w) order, as TravelUAV logs
+store them. Yaw is the rotation about +z (down): positive turns right, clockwise seen from above.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ def wrap_angle(a: ArrayLike) -> NDArray[np.float64] | float:
 
 
 def quat_norm(q: ArrayLike) -> float:
-    return float(np.linalg.norm(np.asarray(q, dtype=np.float64)))
+    x, y, z, w = map(float, q)  # scalar arithmetic: the ingest takes one per log tick
+    return math.sqrt(x * x + y * y + z * z + w * w)
 
 
 def quat_normalize(q: ArrayLike) -> Vec:
@@ -74,7 +77,13 @@ def euler_of(q: ArrayLike) -> tuple[float, float, float]:
 
 
 def yaw_of(q: ArrayLike) -> float:
-    return euler_of(q)[2]
+    """The yaw of `euler_of(q)`, in scalar arithmetic (the ingest takes one per log tick)."""
+    x, y, z, w = map(float, q)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(n) or n == 0.0:
+        raise ValueError(f"cannot normalise quaternion {[x, y, z, w]}")
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:
@@ -101,8 +110,8 @@ def world_to_body(q: ArrayLike, v: ArrayLike) -> Vec:
     return np.asarray(v, dtype=np.float64) @ quat_to_matrix(q)
 
 
-def heading_to_body(yaw: float, v: ArrayLike) -> Vec:
-    """World vector(s) into the yaw-only (heading) frame: x forward level, y right level, z down."""
+def world_to_heading(yaw: float, v: ArrayLike) -> Vec:
+    """World vector(s) into the heading (yaw-only) frame of yaw: x forward level, y right level, z down."""
     c, s = math.cos(yaw), math.sin(yaw)
     v = np.asarray(v, dtype=np.float64)
     x = c * v[..., 0] + s * v[..., 1]

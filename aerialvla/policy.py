@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from aerialvla.errors import AerialVLAError
+from aerialvla.traveluav import SceneObjectSpec
 
 
 class PolicySpecError(AerialVLAError, ValueError):
@@ -32,18 +33,6 @@ class PolicySpecError(AerialVLAError, ValueError):
 
 class CheckpointError(AerialVLAError, ValueError):
     """A checkpoint folder is missing, incomplete or not a checkpoint of this toolkit."""
-
-
-@dataclass(frozen=True)
-class SceneObjectSpec:
-    """One object spawned for an episode (the target or a distractor), as the recording stores it."""
-
-    name: str
-    asset: str
-    position: tuple[float, float, float]  # NED metres
-    orientation: tuple[float, float, float, float]  # (x, y, z, w)
-    scale: tuple[float, float, float]
-    is_target: bool = False
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Small helpers every per-trajectory stage shares."""
+"""What every curation stage shares: the record key, the code it is fingerprinted by, the
+per-trajectory plan, and small part helpers."""
 
 from __future__ import annotations
 
@@ -8,13 +9,22 @@ from typing import Any
 import polars as pl
 
 from pipeline.hashing import stable_hash
-from pipeline.stage import KEPT, RunContext, Stage, Task
+from pipeline.stage import KEPT, RecordKey, RunContext, Stage, Task
 from stages.sources import plan_sources
 
 KEY = ("traj_id", "frame")
+RECORD_KEY = RecordKey(columns=KEY, unit="traj_id", units="trajectories")
 
 
-class TrajectoryStage(Stage):
+class CurationStage(Stage):
+    """A stage of this toolkit: records are image frames of trajectories; its code fingerprint
+    follows imports into the toolkit's own packages."""
+
+    record_key = RECORD_KEY
+    code_packages = ("stages", "aerialvla", "pipeline")
+
+
+class TrajectoryStage(CurationStage):
     """A stage with one task per trajectory, the same ids the ingest used."""
 
     chainable = True
@@ -23,11 +33,18 @@ class TrajectoryStage(Stage):
         return [t for t in plan_sources(ctx) if not t.payload.get("error")]
 
 
-def kept(ctx: RunContext, stage: str, task_id: str, columns: Sequence[str] | None = None) -> pl.DataFrame:
-    """Rows the given stage kept for this task (what the next stage receives)."""
-    cols = None if columns is None else list(dict.fromkeys([*KEY, "status", *columns]))
-    df = ctx.read_part(stage, task_id, cols)
-    return df.filter(pl.col("status") == KEPT)
+def kept_frames(ctx: RunContext, stage: str, task_id: str) -> list[int]:
+    """Frames the given stage kept for this task, in part order (what the next stage receives)."""
+    c = ctx.read_columns(stage, task_id, ["frame", "status"])
+    return [f for f, s in zip(c["frame"], c["status"]) if s == KEPT]
+
+
+def by_frame(ctx: RunContext, stage: str, task_id: str, columns: Sequence[str]) -> dict[int, tuple[Any, ...]]:
+    """frame -> the given columns' values in one stage's part."""
+    c = ctx.read_columns(stage, task_id, ["frame", *columns])
+    return dict(zip(c["frame"], zip(*(c[k] for k in columns))))
+
+
 
 
 def part(rows: list[dict[str, Any]], schema: Mapping[str, pl.DataType]) -> pl.DataFrame:

@@ -16,46 +16,45 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from aerialvla.shard_schema import METADATA_KEY, SCHEMA_VERSION, SHARD_SCHEMA
+from aerialvla.shard_schema import METADATA_KEY, SHARD_SCHEMA, content_config, shard_metadata
 from pipeline.atomic import write_atomic
-from pipeline.hashing import stable_hash, task_id
-from pipeline.runner import file_record, part_sha256
-from pipeline.stage import KEPT, RunContext, Stage, Task, TaskResult
-from stages.common import kept
+from pipeline.hashing import file_record, stable_hash, task_id
+from pipeline import parts
+from pipeline.parts import part_sha256
+from pipeline.stage import KEPT, RunContext, Task, TaskResult
+from stages import STAGE_ORDER
+from stages.common import CurationStage
 from stages.sources import plan_sources
 
-READS = ("ingest", "mosaic", "hints", "geofilter", "binning")
-
-
-def content_config(config: Mapping[str, Any]) -> dict[str, Any]:
-    """The config without where the inputs live: the same data curated from another folder
-    must give the same shard bytes."""
-    return {k: v for k, v in config.items() if k != "inputs"}
-
-
-def shard_metadata(config: Mapping[str, Any]) -> dict[str, Any]:
-    return {"preset": config["preset"], "config_hash": stable_hash(content_config(config)), "schema_version": SCHEMA_VERSION}
+READS = STAGE_ORDER[: STAGE_ORDER.index("shards")]  # every per-trajectory stage before this one
 
 
 def shard_name(index: int) -> str:
     return f"shard-{index:05d}"
 
 
-def load_rows(ctx: RunContext, tid: str, frames: set[int] | None = None) -> pl.DataFrame:
-    """One trajectory's kept frames, joined across stages into shard columns, ordered by frame."""
+# columns each stage contributes to a shard row
+_FROM = {
+    "binning": ["action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi", "action_text", "land"],
+    "ingest": ["map", "uuid", "frame_index", "timestamp_s", "description", "split", "difficulty", "px", "py", "pz",
+               "qx", "qy", "qz", "qw", "yaw", "target_x", "target_y", "target_z"],
+    "mosaic": ["mosaic"],
+    "hints": ["prompt", "hint", "bearing_deg"],
+    "geofilter": ["evasion"],
+}
+
+
+def load_rows(ctx: RunContext, segments: list[list[Any]]) -> pl.DataFrame:
+    """The shard's rows: each [task id, traj_id, frames] segment's frames, in segment then frame
+    order, joined across the stages' parts into shard columns (one read per stage for the shard)."""
     on = ["traj_id", "frame"]
-    df = kept(ctx, "binning", tid, ["action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi", "action_text", "land"])
-    if frames is not None:
-        df = df.filter(pl.col("frame").is_in(sorted(frames)))
-    ingest = ctx.read_part("ingest", tid, ["traj_id", "map", "uuid", "frame", "frame_index", "timestamp_s", "description",
-                                           "split", "difficulty", "px", "py", "pz", "qx", "qy", "qz", "qw", "yaw",
-                                           "target_x", "target_y", "target_z"])
-    df = (df.drop("status")
-          .join(ingest, on=on, how="left")
-          .join(ctx.read_part("mosaic", tid, [*on, "mosaic"]), on=on, how="left")
-          .join(ctx.read_part("hints", tid, [*on, "prompt", "hint", "bearing_deg"]), on=on, how="left")
-          .join(ctx.read_part("geofilter", tid, [*on, "evasion"]), on=on, how="left"))
-    return df.sort("frame").select(
+    tids = [tid for tid, _, _ in segments]
+    df = pl.DataFrame({"traj_id": [key for _, key, frames in segments for _ in frames],
+                       "frame": [f for _, _, frames in segments for f in frames]},
+                      schema={"traj_id": pl.String, "frame": pl.Int64}).with_row_index("_row")
+    for stage, cols in _FROM.items():
+        df = df.join(parts.read_parts(ctx.out_dir, stage, tids, [*on, *cols]), on=on, how="left")
+    return df.sort("_row").select(
         "traj_id", "map", "uuid", "frame", "frame_index", "timestamp_s", pl.col("mosaic").alias("image"), "prompt", "hint",
         "description", "bearing_deg", "action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi", "action_text",
         "land", pl.col("evasion").fill_null(False), "split", "difficulty",
@@ -64,7 +63,7 @@ def load_rows(ctx: RunContext, tid: str, frames: set[int] | None = None) -> pl.D
     )
 
 
-class ShardsStage(Stage):
+class ShardsStage(CurationStage):
     name = "shards"
     upstream = READS
     audit_columns = ("shard",)
@@ -77,10 +76,12 @@ class ShardsStage(Stage):
         for t in plan_sources(ctx):
             if t.payload.get("error"):
                 continue
-            df = kept(ctx, "binning", t.id, []).join(
-                ctx.read_part("ingest", t.id, ["traj_id", "frame", "split"]), on=["traj_id", "frame"], how="left")
-            if df.height:
-                per_split.setdefault(df["split"][0], []).append((t.id, t.key, sorted(df["frame"].to_list())))
+            side = ctx.read_sidecar("binning", t.id)
+            if side is None:
+                continue  # the binning stage did not complete: the runner says so (StageOrderError)
+            frames = side["summary"]["frames"]
+            if frames:
+                per_split.setdefault(t.payload["split"], []).append((t.id, t.key, sorted(frames)))
         n = int(ctx.config["shards"]["frames_per_shard"])
         mcap = bool(ctx.config["shards"]["mcap"])
         tasks = []
@@ -104,13 +105,13 @@ class ShardsStage(Stage):
         return [ctx.out_dir / task.payload[fmt] for fmt in ("parquet", "mcap") if task.payload.get(fmt)]
 
     def input_fingerprint(self, task: Task, ctx: RunContext) -> str:
-        parts = [part_sha256(ctx, s, seg[0]) for seg in task.payload["segments"] for s in READS]
+        parts = [part_sha256(ctx.out_dir, s, seg[0]) for seg in task.payload["segments"] for s in READS]
         return stable_hash([parts, dict(task.payload)])
 
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         p = task.payload
         meta = shard_metadata(ctx.config)
-        table = pl.concat([load_rows(ctx, tid, set(frames)) for tid, _, frames in p["segments"]], how="vertical")
+        table = load_rows(ctx, p["segments"])
         arrow = table.to_arrow().cast(SHARD_SCHEMA)
         pq_path = ctx.out_dir / p["parquet"]
         write_atomic(pq_path, lambda tmp: _write_parquet(arrow, tmp, meta))
@@ -118,9 +119,11 @@ class ShardsStage(Stage):
             from aerialvla.mcap_io import McapShardWriter
 
             def write_mcap(tmp: Path) -> None:
+                columns = table.to_dict(as_series=False)  # plain lists: cheaper than a dict per row from polars
+                names = list(columns)
                 with McapShardWriter(tmp, metadata=meta) as writer:
-                    for row in table.iter_rows(named=True):
-                        writer.write_row(row)
+                    for values in zip(*columns.values()):
+                        writer.write_row(dict(zip(names, values)))
 
             write_atomic(ctx.out_dir / p["mcap"], write_mcap)
         out = table.select("traj_id", "frame").with_columns(
@@ -159,6 +162,8 @@ def _shard_task(split: str, index: int, segments: list[list[Any]], mcap: bool) -
 def _write_parquet(table: pa.Table, path: Path, meta: Mapping[str, Any]) -> None:
     schema = table.schema.with_metadata({METADATA_KEY: json.dumps(meta, sort_keys=True).encode()})
     # Row groups of ~256 frames: a reader can fetch one frame without reading the whole shard.
-    pq.write_table(table.replace_schema_metadata(schema.metadata), path, compression="zstd", row_group_size=256,
+    # zstd for every column but the JPEG images, which do not compress (it would only cost time).
+    codecs = {f.name: "none" if f.name == "image" else "zstd" for f in table.schema}
+    pq.write_table(table.replace_schema_metadata(schema.metadata), path, compression=codecs, row_group_size=256,
                    write_page_checksum=True,
                    use_dictionary=["traj_id", "map", "uuid", "hint", "split", "difficulty", "description", "prompt"])

@@ -72,3 +72,25 @@ def write_parquet(path: Path, rows: list[dict[str, Any]], *, row_group_size: int
     table = pa.Table.from_pylist(rows, schema=SHARD_SCHEMA)
     table = table.replace_schema_metadata({METADATA_KEY: json.dumps(SHARD_METADATA, sort_keys=True).encode()})
     pq.write_table(table, path, row_group_size=row_group_size)
+
+
+def synthetic_manifest(*, mosaic_size: int = 224, shards: list[dict[str, Any]] | None = None) -> "RunManifest":
+    """A typed run manifest for hand-made shards: every field `RunManifest.from_json` requires, with
+    only what the readers under test use set to something meaningful."""
+    from aerialvla.run_manifest import RUN_MANIFEST_VERSION, RunManifest
+
+    return RunManifest.from_json({
+        "manifest_version": RUN_MANIFEST_VERSION, "toolkit": {"name": "aerialvla-data", "version": "0"},
+        "code_fingerprint": "0" * 16,
+        "dataset": {"name": "synthetic", "source": "synthetic", "license": "unknown", "splits": None, "spawn_areas": None},
+        "preset": "paper", "config": {"mosaic": {"size": mosaic_size}, "ingest": {"log_period_s": 0.1}},
+        "config_hash": "c0ffee", "stage_order": [], "stages": {},
+        "totals": {"in": 0, "kept": 0, "dropped": 0, "quarantined": 0, "trajectories": 0},
+        "trajectories": {"found": 0, "kept": 0, "quarantined": 0}, "hints": {}, "bins": {}, "clips": {}, "land_count": 0,
+        "geofilter": {"candidates": 0, "dropped": 0, "evasions": 0, "drop_percent_of_input": 0.0, "yaw_rate_source": "step",
+                      "yaw_rate_eps_rad_s": 0.1282, "yaw_rate_eps_source": "config", "depth_threshold_m": 20.0,
+                      "bearing_threshold_deg": 60.0, "region": [0.0, 1.0, 0.0, 1.0]},
+        "shards": [{"path": f"shards/{s['format']}/{s['split']}/shard-{i:05d}.{s['format']}", "rows": 0, "bytes": 0,
+                    "sha256": "", **s} for i, s in enumerate(shards or [])],
+        "splits": {}
+    })

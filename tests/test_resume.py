@@ -23,10 +23,10 @@ from aerialvla import traveluav as tu
 from aerialvla.mcap_io import read_mcap_summary
 from aerialvla.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
-from stages import STAGE_NAMES
+from stages import STAGE_ORDER
 
 TRAJS = ("MapA/t0", "MapA/t1", "MapA/t2")
-PER_TRAJECTORY = STAGE_NAMES[:-1]
+PER_TRAJECTORY = STAGE_ORDER[:-1]
 CLI = Path(sys.executable).with_name("aerialvla-data")
 
 
@@ -77,7 +77,7 @@ def test_touching_a_log_rechecks_only_that_trajectory(make_run) -> None:
     assert ran(sides, after, "ingest") == {task_id("MapA/t1")}
     # the re-read part is byte-identical, so nothing downstream has anything new to do
     assert {r.name: (r.skipped, r.tasks_run) for r in second.report.stages} == {
-        "ingest": (False, 1), **{s: (True, 0) for s in STAGE_NAMES[1:]}}
+        "ingest": (False, 1), **{s: (True, 0) for s in STAGE_ORDER[1:]}}
     assert shard_files(second.out) == shards
 
 
@@ -126,7 +126,7 @@ def test_changing_shard_size_reruns_only_the_shards_stage(make_run) -> None:
     assert sorted(shard_files(second.out)) == [f"shards/{fmt}/train/shard-0000{i}.{fmt}" for fmt in ("mcap", "parquet") for i in range(3)]
     parts = sorted(p.name for p in (second.out / "stages" / "shards" / "parts").iterdir())
     ids = sorted(task_id(f"train/shard-0000{i}") for i in range(3))
-    assert parts == sorted([f"{i}.json" for i in ids] + [f"{i}.parquet" for i in ids])
+    assert parts == sorted([f"{i}.json" for i in ids] + [f"{i}.arrow" for i in ids])
     assert [pq.ParquetFile(second.out / f"shards/parquet/train/shard-0000{i}.parquet").metadata.num_rows for i in range(3)] == [8, 8, 2]
     assert set(second.ledger.get_column("shard").to_list()) == {f"shards/parquet/train/shard-0000{i}.parquet" for i in range(3)}
     assert [r["path"] for r in second.manifest["shards"]] == [
@@ -145,15 +145,15 @@ def test_adding_and_removing_trajectories(make_run) -> None:
     after = sidecar_mtimes(second.out)
     for stage in PER_TRAJECTORY:
         assert ran(sides, after, stage) == {task_id("MapB/t3")}, stage
-    assert second.manifest["totals"]["frames_in"] == 24
+    assert second.manifest["totals"]["in"] == 24
     second.assert_reconciled()
 
     shutil.rmtree(second.src / "MapA" / "t1")
     third = make_run()
     assert sorted(set(third.ledger.get_column("traj_id").to_list())) == ["MapA/t0", "MapA/t2", "MapB/t3"]
     assert third.trajectories.get_column("traj_id").to_list() == ["MapA/t0", "MapA/t2", "MapB/t3"]
-    for stage in STAGE_NAMES[:-1]:  # the removed trajectory's parts are gone from every stage
-        assert not (third.out / "stages" / stage / "parts" / f"{task_id('MapA/t1')}.parquet").exists(), stage
+    for stage in STAGE_ORDER[:-1]:  # the removed trajectory's parts are gone from every stage
+        assert not (third.out / "stages" / stage / "parts" / f"{task_id('MapA/t1')}.arrow").exists(), stage
     third.assert_reconciled()
     assert third.shard_hashes() == make_run(out="fresh").shard_hashes()
 
@@ -191,17 +191,18 @@ def test_changing_mosaic_quality_reruns_what_reads_the_mosaic(make_run) -> None:
     second.assert_reconciled()
 
 
-def test_code_change_reruns_everything_to_the_same_bytes(make_run, tmp_path: Path) -> None:
-    from pipeline.run import run_pipeline
-    from pipeline.stage import RunContext
-    from stages import STAGES
+def test_a_code_change_in_one_stage_reruns_that_stage_to_the_same_bytes(make_run, monkeypatch) -> None:
+    from stages.mosaic import MosaicStage
 
     first = make_run(three)
     hashes = first.shard_hashes()
-    ctx = RunContext(first.out, first.src, first.ctx.config, "another-code-version")
-    report = run_pipeline(STAGES, ctx, workers=1, progress=False)
-    assert [r.tasks_run for r in report.stages] == [3, 3, 3, 3, 3, 3]
-    assert first.shard_hashes() == hashes
+    monkeypatch.setattr(MosaicStage, "version", "edited")  # as if its code had changed
+    second = make_run()
+    # the mosaic re-runs and writes identical parts, so nothing downstream has anything new to read
+    assert {r.name: r.tasks_run for r in second.report.stages} == {
+        "ingest": 0, "mosaic": 3, "hints": 0, "geofilter": 0, "binning": 0, "shards": 0}
+    assert second.manifest["stages"]["mosaic"]["code_fingerprint"] == "edited"
+    assert second.shard_hashes() == hashes
 
 
 def test_rerun_restores_a_deleted_shard(make_run) -> None:
@@ -220,7 +221,7 @@ def test_rerun_removes_temporaries_of_a_killed_run(make_run) -> None:
     """What a SIGKILL leaves behind (write_atomic's '.<name>.<pid>.tmp') must not outlive the
     next run anywhere in the run folder: shards/ is what users upload."""
     first = make_run(three)
-    stale = [first.out / "stages" / "mosaic" / "parts" / ".0123456789abcdef.parquet.999999.tmp",
+    stale = [first.out / "stages" / "mosaic" / "parts" / ".0123456789abcdef.arrow.999999.tmp",
              first.out / "shards" / "parquet" / "train" / ".shard-00000.parquet.999999.tmp",
              first.out / "shards" / "mcap" / "train" / ".shard-00001.mcap.999999.tmp",
              first.out / ".ledger.parquet.999999.tmp"]
@@ -300,8 +301,8 @@ def test_sigkill_at_any_point_then_resume_is_byte_identical(tmp_path: Path) -> N
     start = time.monotonic()
     points = [
         ("0.5 s", lambda: time.monotonic() - start > 0.5),
-        ("first mosaic part", lambda: any((out / "stages" / "mosaic" / "parts").glob("*.parquet"))),
-        ("first geofilter part", lambda: any((out / "stages" / "geofilter" / "parts").glob("*.parquet"))),
+        ("first mosaic part", lambda: any((out / "stages" / "mosaic" / "parts").glob("*.arrow"))),
+        ("first geofilter part", lambda: any((out / "stages" / "geofilter" / "parts").glob("*.arrow"))),
         ("first shard temp or shard", lambda: any((out / "shards").rglob("*")) if (out / "shards").exists() else False),
         ("first final shard", lambda: any((out / "shards").rglob("shard-*")) if (out / "shards").exists() else False),
         ("3.0 s", lambda: time.monotonic() - start > 3.0),

@@ -22,8 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from aerialvla.errors import SimulatorError, SimulatorLost, SimulatorUnreachable
-from aerialvla.policy import SceneObjectSpec
-from aerialvla.traveluav import make_log_record
+from aerialvla.traveluav import SceneObjectSpec, make_log_record
 
 FRONT_CAMERA, DOWN_CAMERA = "FrontCamera", "DownCamera"  # the benchmark's settings.json names
 CAMERA_FOLDERS = {FRONT_CAMERA: "frontcamera", DOWN_CAMERA: "downcamera"}

@@ -23,7 +23,7 @@ from pathlib import Path
 from aerialvla import traveluav as tu
 from aerialvla.errors import LayoutError
 from aerialvla.geometry import quat_from_euler
-from aerialvla.policy import SceneObjectSpec
+from aerialvla.traveluav import SceneObjectSpec
 from aerialvla.trajectory import choose_description, difficulty, nearest_index, path_length
 
 TEST_SPLITS = ("test_seen", "test_unseen_object", "test_unseen_map")

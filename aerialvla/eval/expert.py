@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from aerialvla.actions import action_text, preset as action_space, quantize
-from aerialvla.geometry import heading_to_body, wrap_angle, yaw_of
+from aerialvla.geometry import world_to_heading, wrap_angle, yaw_of
 from aerialvla.policy import Episode, Observation, Policy, PolicySpecError
 from aerialvla.sim.catalogue import object_from_asset
 from aerialvla.sim.expert import CLEARANCE_M, CLIMB_STEP_M, COLUMN_CLEARANCE_M, GRID_RES_M
@@ -137,7 +137,7 @@ class ExpertPolicy(Policy):
         a, b, t, _ = self._segment(p)
         length = float(np.linalg.norm(b - a))
         carrot = a + (b - a) * min(1.0, max(t, 0.0) + STEP_M / length)
-        fx, fy, fz = heading_to_body(yaw, carrot - p)
+        fx, fy, fz = world_to_heading(yaw, carrot - p)
         dz = float(np.clip(fz, -5.0, 5.0))
         h = math.hypot(fx, fy)
         if h < VERTICAL_M:

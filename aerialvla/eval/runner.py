@@ -39,15 +39,12 @@ from aerialvla.eval.servers import EmbeddedServer
 from aerialvla.policy import Policy, PolicySpecError, load_policy
 from aerialvla.trajectory import path_length
 from pipeline.atomic import write_bytes_atomic, write_json_atomic
-from pipeline.hashing import stable_hash
+from pipeline.hashing import source_fingerprint, stable_hash
 
 ATTEMPTS = 2
 SERVERS_PER_WORKER = 3  # embedded servers a worker keeps running (least recently used stopped first)
 # What an episode's flight depends on: the shared conventions, the loop, the embedded world and the
 # checkpoint policy's code (training's aerialvla/vla/, when present); not the curation.
-_CODE_MODULES = ("actions", "config", "errors", "geometry", "hints", "mosaic", "policy", "prompt", "trajectory",
-                 "traveluav")
-_CODE_DIRS = ("eval", "sim", "vla")
 
 
 @dataclass(frozen=True)
@@ -84,13 +81,10 @@ class PolicyResult:
 
 
 def eval_code_version() -> str:
-    """sha256 over the code an episode's flight depends on (_CODE_MODULES, _CODE_DIRS)."""
-    root = Path(__file__).resolve().parent.parent
-    h = hashlib.sha256()
-    for path in [*(root / f"{m}.py" for m in _CODE_MODULES), *(p for d in _CODE_DIRS for p in sorted((root / d).rglob("*.py")))]:
-        h.update(str(path.relative_to(root)).encode())
-        h.update(path.read_bytes())
-    return h.hexdigest()[:16]
+    """sha256 over the code an episode's flight depends on: this module and every toolkit module it
+    imports, lazily or not (the baselines, the checkpoint loader, the embedded server), as the
+    curation fingerprints its stages."""
+    return source_fingerprint(__name__, ("aerialvla", "pipeline"))
 
 
 def episode_seed(seed: int, episode_id: str) -> int:

@@ -35,7 +35,6 @@ import pyarrow.parquet as pq
 
 from aerialvla import __version__
 from aerialvla.actions import AXES
-from aerialvla.config import IMAGE_STEP_S
 from aerialvla.errors import ExportError, ShardFormatError
 from aerialvla.export.source import RunSource, iter_trajectories, open_run
 from aerialvla.export.stats import STAT_KEYS, PixelHistogram, to_json, vector_stats
@@ -43,7 +42,6 @@ from aerialvla.hf_features import parquet_metadata
 from aerialvla.prompt import build_prompt, task_text
 
 CODEBASE_VERSION = "v3.0"
-FPS = round(1 / IMAGE_STEP_S)  # one frame per image step: 2
 ROBOT_TYPE = "multirotor"
 IMAGE_KEY = "observation.images.mosaic"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -123,7 +121,7 @@ def export_lerobot(run: Path, out: Path, *, repo_id: str | None = None, splits: 
     if data_file_mb <= 0 or files_per_chunk < 1:
         raise ExportError("the data file size must be positive and a chunk must hold at least one file")
     source = open_run(run, splits)
-    repo_id = repo_id or default_repo_id(source.manifest["dataset"]["name"])
+    repo_id = repo_id or default_repo_id(source.manifest.dataset.name)
     if not _REPO_ID.match(repo_id):
         raise ExportError(f"repo id {repo_id!r} is not of the form NAMESPACE/NAME (letters, digits, '.', '_', '-')")
     out = Path(out)
@@ -214,7 +212,8 @@ def write_dataset(source: RunSource, root: Path, *, repo_id: str, data_file_mb: 
     """Write the dataset's files into the (new, empty) folder `root`."""
     from tqdm import tqdm
 
-    size = int(source.manifest["config"]["mosaic"]["size"])
+    size = int(source.manifest.config["mosaic"]["size"])
+    fps = source.fps
     feats = features(size)
     schema = pa.schema([(f.key, f.arrow) for f in feats])
     schema = schema.with_metadata(parquet_metadata(schema, image_columns={IMAGE_KEY}))
@@ -229,7 +228,7 @@ def write_dataset(source: RunSource, root: Path, *, repo_id: str, data_file_mb: 
     try:
         for ref, rows in iter_trajectories(source):
             index = len(episodes)
-            ep = _episode(rows, ref.path, index, frames, task_index, feats)
+            ep = _episode(rows, ref.path, index, frames, task_index, feats, fps)
             chunk, file = data.write(ep.table, ep.image_bytes + _ROW_BYTES * ep.table.num_rows)
             first = rows.slice(0, 1).to_pylist()[0]
             episodes.append({
@@ -260,7 +259,7 @@ def write_dataset(source: RunSource, root: Path, *, repo_id: str, data_file_mb: 
         "codebase_version": CODEBASE_VERSION, "robot_type": ROBOT_TYPE,
         "total_episodes": len(episodes), "total_frames": frames, "total_tasks": len(task_index),
         "chunks_size": files_per_chunk, "data_files_size_in_mb": _number(data_file_mb),
-        "video_files_size_in_mb": VIDEO_FILE_MB, "fps": FPS, "splits": splits,
+        "video_files_size_in_mb": VIDEO_FILE_MB, "fps": fps, "splits": splits,
         "data_path": DATA_PATH, "video_path": None, "features": {f.key: f.info() for f in feats},
     }
     _write_json(root / "meta" / "info.json", info)
@@ -270,7 +269,7 @@ def write_dataset(source: RunSource, root: Path, *, repo_id: str, data_file_mb: 
 
 
 def _episode(rows: pa.Table, shard: str, episode: int, first_index: int, task_index: dict[str, int],
-             feats: Sequence[Feature]) -> _Episode:
+             feats: Sequence[Feature], fps: int) -> _Episode:
     n = rows.num_rows
     cols = rows.select(["traj_id", "frame", "hint", "description", "prompt"]).to_pydict()
     tasks: list[int] = []
@@ -302,7 +301,7 @@ def _episode(rows: pa.Table, shard: str, episode: int, first_index: int, task_in
         "label.land": rows.column("land").to_numpy(zero_copy_only=False).reshape(n, 1),
         "label.evasion": rows.column("evasion").to_numpy(zero_copy_only=False).reshape(n, 1),
         "source.frame": rows.column("frame").to_numpy().astype(np.int64).reshape(n, 1),
-        "timestamp": (frame_index / FPS).astype(np.float32).reshape(n, 1),
+        "timestamp": (frame_index / fps).astype(np.float32).reshape(n, 1),
         "frame_index": frame_index.reshape(n, 1),
         "episode_index": np.full((n, 1), episode, dtype=np.int64),
         "index": (first_index + frame_index).reshape(n, 1),
@@ -370,16 +369,16 @@ def _episodes_table(episodes: list[dict[str, Any]], feats: Sequence[Feature]) ->
 
 
 def _provenance(source: RunSource, repo_id: str, splits: dict[str, str], episodes: list[dict[str, Any]]) -> dict[str, Any]:
-    from pipeline.hashing import code_version
+    from pipeline.hashing import source_fingerprint
 
     m = source.manifest
     frames = {s: sum(e["length"] for e in episodes if e["split"] == s) for s in splits}
     return {
-        "exported_by": {"name": "aerialvla-data", "version": __version__, "code_version": code_version()},
+        "exported_by": {"name": "aerialvla-data", "version": __version__, "code_fingerprint": source_fingerprint(__name__, ("aerialvla", "pipeline", "stages"))},
         "repo_id": repo_id,
         "run": {
-            "dataset": m["dataset"]["name"], "toolkit": m["toolkit"], "preset": m["preset"],
-            "config_hash": m["config_hash"],
+            "dataset": m.dataset.name, "toolkit": {"name": m.toolkit_name, "version": m.toolkit_version},
+            "code_fingerprint": m.code_fingerprint, "preset": m.preset, "config_hash": m.config_hash,
             "manifest_sha256": hashlib.sha256((source.run / "manifest.json").read_bytes()).hexdigest(),
         },
         "splits": {s: {"episodes": r, "frames": frames[s]} for s, r in splits.items()},
@@ -389,11 +388,11 @@ def _provenance(source: RunSource, repo_id: str, splits: dict[str, str], episode
 
 def _card(source: RunSource, repo_id: str, info: dict[str, Any], feats: Sequence[Feature]) -> str:
     m = source.manifest
-    name = m["dataset"]["name"]
+    name = m.dataset.name
     rows = "\n".join(f"| `{f.key}` | {f.dtype} | {list(f.shape)} | {f.meaning} |" for f in feats)
     ranges = ", ".join(f"{s} episodes {r}" for s, r in info["splits"].items())
     return f"""---
-license: {json.dumps(m["dataset"].get("license", "unknown"))}
+license: {json.dumps(m.dataset.license)}
 task_categories:
 - "robotics"
 tags:
@@ -407,9 +406,9 @@ configs:
 
 # {name} (LeRobot {CODEBASE_VERSION})
 
-{info["total_episodes"]} episodes (one per trajectory), {info["total_frames"]} frames at {FPS} fps and \
-{info["total_tasks"]} tasks, exported from the curated run of `{name}` (preset `{m["preset"]}`, config hash \
-`{m["config_hash"]}`) by aerialvla-data {__version__}. Splits: {ranges}. The task of a frame is its prompt's \
+{info["total_episodes"]} episodes (one per trajectory), {info["total_frames"]} frames at {info['fps']} fps and \
+{info["total_tasks"]} tasks, exported from the curated run of `{name}` (preset `{m.preset}`, config hash \
+`{m.config_hash}`) by aerialvla-data {__version__}. Splits: {ranges}. The task of a frame is its prompt's \
 instruction and object description; `meta/aerialvla.json` records the run's manifest sha256 and the source shards.
 
 ```python
@@ -421,7 +420,7 @@ ds = LeRobotDataset("{repo_id}", root="<this folder>")
 |---|---|---|---|
 {rows}
 
-`frame_index` counts an episode's exported frames and `timestamp` = frame_index / {FPS}: where the curation dropped
+`frame_index` counts an episode's exported frames and `timestamp` = frame_index / {info['fps']}: where the curation dropped
 frames, neighbours in an episode can be more than 0.5 s apart in the source (`source.frame` tells).
 """
 

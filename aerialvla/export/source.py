@@ -3,36 +3,25 @@ shards, and their rows one trajectory at a time (a trajectory may span two shard
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from aerialvla.errors import ExportError, ShardFormatError
+from aerialvla.config import config_image_step_s
+from aerialvla.errors import ExportError, ManifestError, ShardFormatError
+from aerialvla.run_manifest import RunManifest
 from aerialvla.traveluav import SPLIT_FILES
 
-# what an export reads of a manifest: `curate` writes all of them
-REQUIRED = ("toolkit", "dataset", "preset", "config", "config_hash", "splits", "shards")
-
-
-def load_manifest(run: Path) -> dict[str, Any]:
-    """RUN/manifest.json: the one place an export reads it."""
-    path = Path(run) / "manifest.json"
+def load_manifest(run: Path) -> RunManifest:
+    """RUN/manifest.json, typed and version-checked: the one place an export reads it."""
     try:
-        manifest = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ExportError(f"{run} is not a completed run: {path.name} is missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ExportError(f"{run} is not a completed run: {path.name} does not parse ({e})") from None
-    missing = [k for k in REQUIRED if k not in manifest] if isinstance(manifest, dict) else list(REQUIRED)
-    if missing:
-        raise ExportError(f"{run}/{path.name} lacks {', '.join(missing)}: not a run written by `curate`")
-    return manifest
+        return RunManifest.load(run)
+    except ManifestError as e:
+        raise ExportError(str(e)) from None
 
 
 @dataclass(frozen=True)
@@ -46,18 +35,26 @@ class ShardRef:
 @dataclass(frozen=True)
 class RunSource:
     run: Path
-    manifest: dict[str, Any]
+    manifest: RunManifest
     splits: tuple[str, ...]  # exported, in `splits_with_shards` order
     shards: tuple[ShardRef, ...]  # Parquet shards of those splits, split by split, in shard order
+
+    @property
+    def fps(self) -> int:
+        """One frame per image step (2 fps at the benchmark's 0.1 s log period); LeRobot wants an integer."""
+        rate = 1.0 / config_image_step_s(self.manifest.config)
+        if abs(rate - round(rate)) > 1e-9:
+            raise ExportError(f"{self.run}: an image step of {1 / rate:g} s is not a whole number of frames per second")
+        return round(rate)
 
     @property
     def frames(self) -> int:
         return sum(s.rows for s in self.shards)
 
 
-def splits_with_shards(manifest: dict[str, Any]) -> list[str]:
+def splits_with_shards(manifest: RunManifest) -> list[str]:
     """Splits that hold Parquet shards, in the TravelUAV layout's order (train first), then any others sorted."""
-    held = {s["split"] for s in manifest["shards"] if s["format"] == "parquet"}
+    held = {s.split for s in manifest.shard_records("parquet")}
     ordered = [s for s in SPLIT_FILES if s in held]
     return ordered + sorted(held - set(ordered))
 
@@ -81,12 +78,8 @@ def open_run(run: Path, splits: Sequence[str] | None = None) -> RunSource:
         raise ExportError(f"unknown split {unknown[0]!r}: {run} has kept frames in "
                           f"{', '.join(available) if available else 'no split'}")
     chosen = tuple(s for s in available if s in wanted)
-    shards = tuple(
-        ShardRef(s["split"], s["path"], int(s["rows"]), s["sha256"])
-        for split in chosen
-        for s in sorted(manifest["shards"], key=lambda s: s["path"])
-        if s["format"] == "parquet" and s["split"] == split
-    )
+    shards = tuple(ShardRef(s.split, s.path, s.rows, s.sha256) for split in chosen
+                   for s in manifest.shard_records("parquet", split))
     if not sum(s.rows for s in shards):
         raise ExportError(f"{run} has no kept frames to export")
     return RunSource(run, manifest, chosen, shards)

@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 
 from aerialvla.geometry import quat_from_euler
-from aerialvla.policy import SceneObjectSpec
 from aerialvla.sim.cameras import CAMERA_FOLDERS, load_camera_table
 from aerialvla.sim.catalogue import asset_name, distractors_of
 from aerialvla.sim.expert import Expert, Flight, Pilot
@@ -26,7 +25,7 @@ from aerialvla.sim.planner import NoPathError
 from aerialvla.sim.render import DEPTH_PERSPECTIVE, SCENE, render
 from aerialvla.sim.vehicle import Multirotor
 from aerialvla.sim.world import SceneObject, World
-from aerialvla.traveluav import IMAGE_EVERY, TrajectoryWriter, make_log_record
+from aerialvla.traveluav import IMAGE_EVERY, SceneObjectSpec, TrajectoryWriter, make_log_record
 
 MAX_LANDING_ERROR_M = 20.0  # the benchmark's success radius
 IMU_NOISE_STD = 0.005  # rad/s and m/s^2: a little sensor noise, seeded per episode

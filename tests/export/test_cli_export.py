@@ -95,7 +95,7 @@ def test_manifest_without_the_curate_header(run: Path, tmp_path: Path) -> None:
     m = json.loads((bad / "manifest.json").read_text())
     del m["dataset"]
     (bad / "manifest.json").write_text(json.dumps(m))
-    one_error_line(invoke("export", "lerobot", bad), "lacks dataset")
+    one_error_line(invoke("export", "lerobot", bad), "manifest.json is incomplete or malformed", "dataset")
 
 
 def test_tampered_shard_fails_validation(run: Path, tmp_path: Path) -> None:

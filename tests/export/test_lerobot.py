@@ -14,7 +14,7 @@ import polars as pl
 import pyarrow.parquet as pq
 import pytest
 from curated_run import KEPT_TICKS, TRAJECTORIES, curate
-from shard_rows import make_rows, write_parquet
+from shard_rows import make_rows, synthetic_manifest, write_parquet
 
 from aerialvla.errors import ExportError, ShardFormatError
 from aerialvla.export.lerobot import export_lerobot, write_dataset
@@ -174,7 +174,9 @@ def test_episode_stats_by_hand(export: Path) -> None:
     assert stat("action", "q50")[0] == 1.5
     assert stat("label.land", "min") == [False] and stat("label.land", "max") == [True]
     assert stat("label.land", "mean") == [0.25]
-    assert stat("label.evasion", "mean") == [1.0]
+    # ticks 0 and 5 are evasions (the right view is blocked); 20 is too; 25 is the terminal frame,
+    # never a filter candidate (a LAND label is not a straight-flight label), so not an evasion
+    assert stat("label.evasion", "mean") == [0.75]
     assert stat("observation.state", "max") == [7.5, 0.0, -20.0, 0.0]
     img = stat("observation.images.mosaic", "mean")
     assert len(img) == 3 and all(len(c) == 1 and len(c[0]) == 1 for c in img)  # LeRobot's (3, 1, 1)
@@ -296,10 +298,8 @@ def synthetic_source(root: Path, rows: list[dict], mosaic_size: int = 224) -> Ru
     path = "shards/parquet/train/shard-00000.parquet"
     (root / path).parent.mkdir(parents=True)
     write_parquet(root / path, rows)
-    manifest = {"dataset": {"name": "synthetic"}, "toolkit": {}, "preset": "paper", "config_hash": "c0ffee",
-                "config": {"mosaic": {"size": mosaic_size}}}
-    (root / "manifest.json").write_text(json.dumps(manifest))
-    return RunSource(root, manifest, ("train",), (ShardRef("train", path, len(rows), ""),))
+    (root / "manifest.json").write_text("{}\n")  # hashed into the provenance record, never parsed here
+    return RunSource(root, synthetic_manifest(mosaic_size=mosaic_size), ("train",), (ShardRef("train", path, len(rows), ""),))
 
 
 def test_synthetic_rows_export(tmp_path: Path) -> None:

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from shard_rows import make_rows, write_parquet
+from shard_rows import make_rows, synthetic_manifest, write_parquet
 
 from aerialvla.errors import ShardFormatError
 from aerialvla.export.source import RunSource, ShardRef, iter_trajectories, splits_with_shards
@@ -19,13 +19,13 @@ def source(run: Path, parts: list[list[dict]]) -> RunSource:
         (run / path).parent.mkdir(parents=True, exist_ok=True)
         write_parquet(run / path, rows)
         refs.append(ShardRef(rows[0]["split"], path, len(rows), ""))
-    return RunSource(run, {}, tuple(dict.fromkeys(r.split for r in refs)), tuple(refs))
+    return RunSource(run, synthetic_manifest(), tuple(dict.fromkeys(r.split for r in refs)), tuple(refs))
 
 
 def test_split_order_is_the_layouts_then_sorted() -> None:
     shards = [{"split": s, "format": f} for s in ("zeta", "test_unseen_map", "train", "alpha", "test_seen")
               for f in ("parquet", "mcap")] + [{"split": "only_mcap", "format": "mcap"}]
-    assert splits_with_shards({"shards": shards}) == ["train", "test_seen", "test_unseen_map", "alpha", "zeta"]
+    assert splits_with_shards(synthetic_manifest(shards=shards)) == ["train", "test_seen", "test_unseen_map", "alpha", "zeta"]
 
 
 def test_a_trajectory_spanning_shards_is_one_table(tmp_path: Path) -> None:
