@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from aerialvla.geometry import wrap_angle
+from aerialvla.traveluav import SpawnArea
 
 EASY_MAX_PATH_M = 250.0  # the benchmark's rule: full ground-truth path length <= 250 m is easy
 
@@ -31,12 +32,18 @@ def nearest_index(point: Sequence[float], candidates: Sequence[Sequence[float]])
     return int(np.argmin(np.linalg.norm(pts - np.asarray(point, dtype=np.float64), axis=1)))
 
 
-def snap_target(target: Sequence[float], spawn_points: Sequence[Sequence[float]]) -> tuple[float, float, float]:
-    """The official evaluation's target: the spawn-area object position nearest mark.json's
-    (mark.json's own position when the map has no table)."""
-    if not len(spawn_points):
+def spawn_entry(target: Sequence[float], areas: Sequence[SpawnArea]) -> SpawnArea:
+    """The benchmark's snap (src/vlnce_src/env_uav.py): the spawn-area entry whose key (its box's
+    min corner + (1, 1, 0.5)) is nearest mark.json's target; its object is what gets spawned."""
+    return areas[nearest_index(target, [a.key for a in areas])]
+
+
+def snap_target(target: Sequence[float], areas: Sequence[SpawnArea]) -> tuple[float, float, float]:
+    """The target success is measured against: the snapped spawn-area object's position, as the
+    benchmark's evaluation spawns it, or mark.json's own position when the map has no table."""
+    if not areas:
         return tuple(float(v) for v in target)  # type: ignore[return-value]
-    return tuple(float(v) for v in np.asarray(spawn_points[nearest_index(target, spawn_points)], dtype=np.float64))  # type: ignore[return-value]
+    return spawn_entry(target, areas).position
 
 
 def path_length(positions: ArrayLike) -> float:

@@ -567,25 +567,6 @@ def split_of_trajectories(names: Mapping[str, Sequence[str]]) -> dict[str, str]:
     return out
 
 
-def read_spawn_areas(path: Path) -> dict[str, list[tuple[float, float, float]]]:
-    """map -> object positions from `map_spawnarea_info.json` (fields 9:12 of each 18-field array)."""
-    try:
-        data = read_json(path)
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise LayoutError(f"spawn-area table {path} cannot be read: {e}") from None
-    if not isinstance(data, dict):
-        raise LayoutError(f"spawn-area table {path} is not a JSON object of map -> list")
-    out: dict[str, list[tuple[float, float, float]]] = {}
-    for map_name, areas in data.items():
-        pts = []
-        for i, a in enumerate(areas if isinstance(areas, list) else []):
-            if not isinstance(a, list) or len(a) < 12:
-                raise LayoutError(f"spawn-area table {path}: {map_name}[{i}] has fewer than 12 fields")
-            pts.append(_floats(a[9:12], 3, f"{map_name}[{i}] object xyz"))
-        out[map_name] = pts  # type: ignore[assignment]
-    return out
-
-
 @dataclass(frozen=True)
 class SpawnArea:
     """One 18-field entry of `map_spawnarea_info.json` (box min xyz, box max xyz, euler, object

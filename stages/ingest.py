@@ -242,7 +242,7 @@ def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[s
         raise Quarantine("no_description", str(e)) from None
     if not frames:
         raise Quarantine("too_few_frames", "no image frames found in any camera folder")
-    target = snap_target(target, p.get("spawn_points") or [])
+    target = snap_target(target, [tu.SpawnArea(**a) for a in p.get("spawn_areas", [])])
     d_index = choose_description(descriptions, cfg["description_seed"], task.key)
     dt = float(cfg["log_period_s"])
     step_s = tu.image_step_s(dt)

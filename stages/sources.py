@@ -7,6 +7,7 @@ silently.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -16,22 +17,11 @@ from aerialvla.errors import LayoutError
 from pipeline.hashing import task_id
 from pipeline.stage import RunContext, Task
 
-# The most specific split wins when a trajectory is named twice (the benchmark's unseen file mixes
-# unseen-object and unseen-map episodes; our refined files tell them apart).
-SPLIT_PRIORITY = ("test_unseen_map", "test_unseen_object", "test_unseen", "test_seen", "train")
 NO_SPLIT_FILES = "train"  # a user's own flights with no split files: all training data
 UNLISTED = "unassigned"  # split files given, but none names this trajectory
 
 
-def resolve_splits(names: dict[str, list[str]]) -> dict[str, str]:
-    out: dict[str, str] = {}
-    for split in reversed(SPLIT_PRIORITY):
-        for key in names.get(split, []):
-            out[key] = split
-    return out
-
-
-_tables: dict[tuple[Any, ...], tuple[dict[str, list[str]], dict[str, list[tuple[float, float, float]]]]] = {}
+_tables: dict[tuple[Any, ...], tuple[dict[str, list[str]], dict[str, list[tu.SpawnArea]]]] = {}
 
 
 def _stat(path: Path) -> tuple[int, int] | None:
@@ -42,14 +32,14 @@ def _stat(path: Path) -> tuple[int, int] | None:
     return st.st_mtime_ns, st.st_size
 
 
-def _read_tables(splits_dir: Path, spawn_areas: Path | None) -> tuple[dict[str, list[str]], dict[str, list[tuple[float, float, float]]]]:
+def _read_tables(splits_dir: Path, spawn_areas: Path | None) -> tuple[dict[str, list[str]], dict[str, list[tu.SpawnArea]]]:
     """Split names and spawn points, parsed once per process while the files are unchanged (every
     stage plans from them, and the benchmark's split files list 420k frames)."""
     key = (str(splits_dir), *(_stat(splits_dir / f) for f in tu.SPLIT_FILES.values()),
            str(spawn_areas), spawn_areas and _stat(spawn_areas))
     if key not in _tables:
         _tables.clear()
-        _tables[key] = (tu.read_split_files(splits_dir), tu.read_spawn_areas(spawn_areas) if spawn_areas else {})
+        _tables[key] = (tu.read_split_files(splits_dir), tu.read_spawn_objects(spawn_areas) if spawn_areas else {})
     return _tables[key]
 
 
@@ -58,7 +48,7 @@ def plan_sources(ctx: RunContext) -> list[Task]:
     splits_dir = Path(ctx.inputs["splits_dir"]) if ctx.inputs.get("splits_dir") else root
     spawn_file = ctx.inputs.get("spawn_areas")
     split_names, spawn = _read_tables(splits_dir, Path(spawn_file) if spawn_file else None)
-    split_of = resolve_splits(split_names)
+    split_of = tu.split_of_trajectories(split_names)
 
     tasks: list[Task] = []
     found: set[str] = set()
@@ -66,7 +56,7 @@ def plan_sources(ctx: RunContext) -> list[Task]:
         found.add(ref.traj_id)
         split = split_of.get(ref.traj_id, UNLISTED if split_names else NO_SPLIT_FILES)
         payload = {"map": ref.map, "uuid": ref.uuid, "rel": ref.traj_id, "split": split,
-                   "spawn_points": [list(p) for p in spawn.get(ref.map, [])]}
+                   "spawn_areas": [dataclasses.asdict(a) for a in spawn.get(ref.map, [])]}
         tasks.append(Task(task_id(ref.traj_id), ref.traj_id, payload))
     for key, split in sorted(split_of.items()):
         if key in found:

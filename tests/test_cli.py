@@ -299,3 +299,26 @@ def test_top_level_help_lists_every_command() -> None:
     assert r.exit_code == 0
     for command in ("curate", "inspect", "validate", "viz", "card", "version", "stage"):
         assert command in r.stdout
+
+
+def test_spawn_areas_snap_the_target_as_the_benchmark_does(tmp_path) -> None:
+    # The table's box min + (1, 1, 0.5) nearest mark.json's target (100, 50, 0) is entry 1's
+    # (99, 49, 0.5); its object at (104, 52, -0.5) becomes the target; MapB has no table.
+    src = tmp_path / "src"
+    write_trajectory(src, "MapA", "snapped")
+    write_trajectory(src, "MapB", "plain")
+    far = [0, 0, 0, 1, 1, 1, 0, 0, 0, 101.0, 51.0, 0.0, 1, 0, 0, 0, "SM_A", 1.0]
+    near = [98, 48, 0, 100, 50, 1, 0, 0, 0, 104.0, 52.0, -0.5, 1, 0, 0, 0, "SM_B", 1.0]
+    table = tmp_path / "map_spawnarea_info.json"
+    table.write_text(json.dumps({"MapA": [far, near]}))
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps(CONFIG))
+    out = tmp_path / "run"
+    r = invoke("curate", "--source", src, "--out", out, "--config", cfg, "--spawn-areas", table,
+               "--card-dir", tmp_path / "cards", "--workers", "1", "--quiet")
+    assert r.exit_code == 0, r.output
+    import polars as pl
+
+    rows = pl.read_parquet(out / "shards" / "parquet" / "train" / "shard-00000.parquet", columns=["traj_id", "target"])
+    targets = {t: tuple(v) for t, v in zip(rows["traj_id"].to_list(), rows["target"].to_list())}
+    assert targets == {"MapA/snapped": (104.0, 52.0, -0.5), "MapB/plain": (100.0, 50.0, 0.0)}

@@ -1,6 +1,7 @@
 import pytest
 
-from aerialvla.trajectory import EASY_MAX_PATH_M, choose_description, difficulty, path_length, snap_target
+from aerialvla.traveluav import SpawnArea
+from aerialvla.trajectory import EASY_MAX_PATH_M, choose_description, difficulty, path_length, snap_target, spawn_entry
 
 
 def test_path_length_sums_3d_steps():
@@ -16,9 +17,20 @@ def test_easy_is_full_length_at_most_250():
     assert difficulty(10.0, easy_max_m=5.0) == "hard"
 
 
-def test_snap_target_takes_the_nearest_spawn_point_or_keeps_the_mark():
-    assert snap_target((1.0, 1.0, 0.0), []) == (1.0, 1.0, 0.0)
-    assert snap_target((1.0, 1.0, 0.0), [[10.0, 0.0, 0.0], [2.0, 2.0, -1.0]]) == (2.0, 2.0, -1.0)
+def area(key, position, asset="SM_Car"):
+    return SpawnArea(key=key, position=position, orientation=(0.0, 0.0, 0.0, 1.0), asset=asset, scale=1.0)
+
+
+def test_snap_target_measures_to_the_area_key_and_takes_its_object_position():
+    a = area((0.0, 0.0, 0.0), (50.0, 50.0, -1.0), "A")
+    b = area((10.0, 10.0, 0.0), (11.0, 9.0, -0.5), "B")
+    assert snap_target((1.0, 1.0, 0.0), []) == (1.0, 1.0, 0.0)  # no table: mark.json's own position
+    assert snap_target((9.0, 9.0, 0.0), [a, b]) == (11.0, 9.0, -0.5)
+    # A's object (50, 50, -1) is nearer (2.9 m) than B's (52.2 m), but B's key is nearer (53.7 m vs
+    # 67.9 m): the benchmark measures to the key, so B it is
+    assert snap_target((48.0, 48.0, 0.0), [a, b]) == (11.0, 9.0, -0.5)
+    assert spawn_entry((48.0, 48.0, 0.0), [a, b]).asset == "B"
+    assert spawn_entry((1.0, 1.0, 0.0), [a, b]).asset == "A"
 
 
 def test_description_choice_is_seeded_per_trajectory():

@@ -63,15 +63,6 @@ def test_png_header_rejects_empty_and_non_png(tmp_path) -> None:
         tu.read_png_header(tmp_path / "b.png")
 
 
-def test_spawn_area_table(tmp_path) -> None:
-    row = [0, 0, 0, 1, 1, 1, 0, 0, 0, 5.0, 6.0, -0.5, 1, 0, 0, 0, "SM_Car", 1.0]
-    (tmp_path / "t.json").write_text(json.dumps({"MapA": [row]}))
-    assert tu.read_spawn_areas(tmp_path / "t.json") == {"MapA": [(5.0, 6.0, -0.5)]}
-    (tmp_path / "bad.json").write_text(json.dumps({"MapA": [[1, 2, 3]]}))
-    with pytest.raises(LayoutError, match="fewer than 12"):
-        tu.read_spawn_areas(tmp_path / "bad.json")
-
-
 def test_scene_file_round_trip_and_its_absence(tmp_path) -> None:
     w = tu.TrajectoryWriter(tmp_path, "MapA", "u1")
     objects = [

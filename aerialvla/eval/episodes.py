@@ -24,7 +24,7 @@ from aerialvla import traveluav as tu
 from aerialvla.errors import LayoutError
 from aerialvla.geometry import quat_from_euler
 from aerialvla.traveluav import SceneObjectSpec
-from aerialvla.trajectory import choose_description, difficulty, nearest_index, path_length
+from aerialvla.trajectory import choose_description, difficulty, path_length, spawn_entry
 
 TEST_SPLITS = ("test_seen", "test_unseen_object", "test_unseen_map")
 ALL = "all"  # the one split of a source without split files
@@ -111,7 +111,7 @@ def scene_from_mark(mark: dict) -> SceneObjectSpec:
 def scene_from_spawn_area(mark_target: Sequence[float], areas: Sequence[tu.SpawnArea]) -> SceneObjectSpec:
     """The benchmark's spawn: the entry whose key (box min + (1, 1, 0.5)) is nearest mark.json's
     target, at the entry's object pose, asset and (uniform) scale."""
-    a = areas[nearest_index(mark_target, [e.key for e in areas])]
+    a = spawn_entry(mark_target, areas)
     return SceneObjectSpec(name=UNSEEN_OBJECT_NAME, asset=a.asset, position=a.position, orientation=a.orientation,
                            scale=(a.scale, a.scale, a.scale), is_target=True)
 
