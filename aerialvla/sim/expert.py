@@ -42,6 +42,10 @@ BRAKE_ACCEL = 2.0  # m/s^2 the pilot plans to brake with (the vehicle can do 4)
 MIN_CORNER_SPEED = 1.5  # m/s through sharp corners
 LAND_HEIGHT = 1.0  # m above ground where the descent hands over to land()
 ALIGN_TOLERANCE = math.radians(15.0)  # heading error below which the pilot starts to cruise
+FLY_OUT_MIN_FRACTION = 0.3  # of the cruise speed, flying out low (`PilotProfile.fly_out`)
+FLY_OUT_LOOKAHEAD_S = 2.0  # the way ahead that must be clear at the current height, in s of flight ...
+FLY_OUT_MIN_LOOKAHEAD_M = 5.0  # ... and at least this far
+CORNER_MARGIN_M = 2.0  # the climb-out stops this short of the first corner
 MAX_FLIGHT_S = 900.0
 
 
@@ -56,6 +60,13 @@ class PilotProfile:
     reaction_delay: tuple[float, float] = (0.5, 2.0)  # s flown straight past a planned turn
     hover: tuple[float, float] = (0.3, 1.5)  # s above the landing spot before descending
     ceiling: float = 40.0  # m: the highest a pilot climbs to get over a long detour
+    # Pilot-like take-off: once the nose points along the first leg and the way ahead is clear at
+    # the current height, fly out while still climbing, so the distance to the target falls from
+    # the first seconds (a vertical climb makes it grow). Off: climb straight up to cruise level.
+    fly_out: bool = False
+    # End hovering this high (m) above the landing spot, the terminal frame (LAND) in the air, as a
+    # closed loop ends at the landing decision; None: descend until touchdown.
+    end_hover_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -70,6 +81,8 @@ class Pilot:
     hover: float
     reaction_delay: tuple[float, float]  # range for the per-turn draws during the flight
     ceiling: float  # highest cruise altitude: the profile's, or the city cap
+    fly_out: bool = False  # the profile's (not drawn)
+    end_hover_m: float | None = None  # the profile's (not drawn)
 
     @staticmethod
     def draw(profile: PilotProfile, rng: np.random.Generator, *, altitude_cap: float | None = None) -> Pilot:
@@ -87,6 +100,8 @@ class Pilot:
             hover=float(rng.uniform(*profile.hover)),
             reaction_delay=profile.reaction_delay,
             ceiling=max(ceiling, hi),
+            fly_out=profile.fly_out,
+            end_hover_m=profile.end_hover_m,
         )
 
 
@@ -119,7 +134,7 @@ class Flight:
     ticks: list[TickSample]
     plan: NDArray[np.float64]  # the planner's polyline (K, 3)
     flown_route: NDArray[np.float64]  # cruise vertices after the reaction-delay overshoots (M, 2)
-    outcome: str  # "landed" | "collision" | "timeout"
+    outcome: str  # "landed" | "hovering" (ended above the spot: `end_hover_m`) | "collision" | "timeout"
     collision: str | None = None
     reaction_delays: list[float] = field(default_factory=list)  # s, drawn per planned turn
     overshoots_m: list[float] = field(default_factory=list)  # flown past each turn (clearance-limited)
@@ -272,7 +287,8 @@ class Expert:
             ticks.append(TickSample(state.time_ns // TICK_NS, state, vehicle.imu()))
 
         vehicle.on_tick = on_tick
-        flight = Flight(ticks, plan, route, "landed", reaction_delays=delays, overshoots_m=used)
+        flight = Flight(ticks, plan, route, "landed" if p.end_hover_m is None else "hovering",
+                        reaction_delays=delays, overshoots_m=used)
         try:
             self._climb(vehicle, route, z_cruise)
             self._cruise(vehicle, route, z_cruise)
@@ -303,11 +319,32 @@ class Expert:
             s = vehicle.state
             yaw = heading if (s.time_ns - t0) * 1e-9 >= p.takeoff_delay else None
             err = z_cruise - s.position[2]
-            if abs(err) < 0.5 and yaw is not None and abs(wrap_angle(heading - vehicle.yaw)) < ALIGN_TOLERANCE:
+            aligned = yaw is not None and abs(wrap_angle(heading - vehicle.yaw)) < ALIGN_TOLERANCE
+            if abs(err) < 0.5 and aligned:
                 return
-            hold = GAIN * (route[0] - s.position[:2])  # stay on the climb column
+            vh = GAIN * (route[0] - s.position[:2])  # stay on the climb column
+            if p.fly_out and aligned:
+                vh = self._fly_out_velocity(s, route, z_cruise)
             vz = float(np.clip(GAIN * err, -p.climb_rate, p.climb_rate))
-            self._command(vehicle, np.array([hold[0], hold[1], vz]), yaw)
+            self._command(vehicle, np.array([vh[0], vh[1], vz]), yaw)
+
+    def _fly_out_velocity(self, s: VehicleState, route: NDArray, z_cruise: float) -> NDArray:
+        """Horizontal velocity while climbing out along the first leg: speeding up with the height
+        gained (FLY_OUT_MIN_FRACTION of the cruise speed at first), held on the leg's line, and
+        braked to a hover when the way ahead at the current height is not clear or the climb would
+        reach the first corner before cruise level (the cruise phase turns there)."""
+        xy, z = s.position[:2], float(s.position[2])
+        leg = route[1] - route[0]
+        length = float(np.linalg.norm(leg))
+        u = leg / max(length, 1e-9)
+        along = float(np.dot(xy - route[0], u))
+        off_line = (xy - route[0]) - along * u
+        frac = float(np.clip(z / z_cruise, FLY_OUT_MIN_FRACTION, 1.0)) if z_cruise < 0 else 1.0
+        speed = self.pilot.speed * frac
+        ahead = max(FLY_OUT_LOOKAHEAD_S * speed, FLY_OUT_MIN_LOOKAHEAD_M)
+        clear = (along + ahead < length - CORNER_MARGIN_M
+                 and segment_clear(self.world, xy, xy + u * ahead, z, self.clearance))
+        return (u * speed if clear else np.zeros(2)) - GAIN * off_line
 
     def _cruise(self, vehicle: Multirotor, route: NDArray, z_cruise: float) -> None:
         follow = _Follower(route, self.pilot.speed)
@@ -335,19 +372,27 @@ class Expert:
         """Hover, then descend onto the spot; `face_delay` s after arriving the pilot turns to face
         the target (heading `face`), as a pilot looking for it with the front camera would."""
         p = self.pilot
+        floor = LAND_HEIGHT if p.end_hover_m is None else p.end_hover_m
         arrived = vehicle.state.time_ns
         while True:
             s = vehicle.state
             elapsed = (s.time_ns - arrived) * 1e-9
-            if elapsed >= p.hover - 1e-9 and s.position[2] >= -LAND_HEIGHT:
+            if elapsed >= p.hover - 1e-9 and s.position[2] >= -floor:
                 break
             yaw = face if face is not None and elapsed >= face_delay else vehicle.yaw
             hold = GAIN * (spot[:2] - s.position[:2])
             if elapsed < p.hover - 1e-9:
                 vz = GAIN * (z_cruise - s.position[2])
             else:
-                vz = min(p.descent_rate, GAIN * (-s.position[2] - LAND_HEIGHT) + 0.7)
+                vz = min(p.descent_rate, GAIN * (-s.position[2] - floor) + 0.7)
             self._command(vehicle, np.array([hold[0], hold[1], vz]), yaw)
+        if p.end_hover_m is not None:
+            # Hold the hover up to an image tick at least one tick later: the last image shows it.
+            end = vehicle.state.time_ns // TICK_NS + 1
+            end += -end % IMAGE_TICKS
+            while vehicle.state.time_ns // TICK_NS < end:
+                self._command(vehicle, np.zeros(3), vehicle.yaw)
+            return
         vehicle.land()
         if not vehicle.state.landed:
             raise _Abort("collision" if vehicle.state.collision else "timeout",

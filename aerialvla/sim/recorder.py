@@ -88,7 +88,7 @@ def fly_episode(world: World, spec: EpisodeSpec, rng: np.random.Generator) -> tu
     n_images = sum(1 for t in flight.ticks if t.tick % IMAGE_EVERY == 0)
     measured = dict(landing_error_m=err, path_length_m=flight.path_length, n_ticks=len(flight.ticks),
                     n_image_frames=n_images)
-    if flight.outcome != "landed":
+    if flight.outcome not in ("landed", "hovering"):
         what = f"collision with {flight.collision}" if flight.outcome == "collision" else flight.outcome
         return EpisodeResult(ok=False, reason=what, **measured, **base), flight
     if err > MAX_LANDING_ERROR_M:

@@ -29,7 +29,7 @@ import sys
 import time
 import uuid as uuidlib
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 from collections.abc import Collection, Mapping, Sequence
@@ -91,8 +91,12 @@ QUICK_PROFILE = EpisodeProfile(
 # The embedded benchmark: `make train` records its training set and `make eval` its evaluation set
 # from this one profile, with different seeds, so the closed loop flies episodes of the training
 # distribution that training never saw. Starts up to 270 m away make some episodes hard (the
-# ground-truth path, climb and descent included, over 250 m).
-BENCHMARK_PROFILE = EpisodeProfile(start_distance=(50.0, 270.0), pilot=QUICK_PROFILE.pilot)
+# ground-truth path, climb and descent included, over 250 m). Its pilot flies as the closed loop
+# must: out along the first leg while climbing (a vertical climb of 14-20 m takes 9-15 image
+# steps, long enough for the benchmark's no-progress rule to end the episode) and ends hovering
+# 3 m above the landing spot (a descent into the ground is a collision in closed loop).
+BENCHMARK_PROFILE = EpisodeProfile(start_distance=(50.0, 270.0),
+                                   pilot=replace(QUICK_PROFILE.pilot, fly_out=True, end_hover_m=3.0))
 PROFILES: dict[str, EpisodeProfile] = {"default": EpisodeProfile(), "quick": QUICK_PROFILE, "benchmark": BENCHMARK_PROFILE}
 TEST_SPLITS = ("test_seen", "test_unseen_object", "test_unseen_map")
 TRAIN_SEED = 7001  # the `make train` recording (train split only)

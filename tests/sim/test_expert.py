@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -42,6 +43,33 @@ def test_expert_takes_off_cruises_and_lands_on_the_spot():
     yaws = np.array([yaw_of(t.state.orientation) for t in f.ticks])
     assert np.all(np.abs(np.array([math.remainder(y - math.pi, 2 * math.pi) for y in yaws[:10]])) < 1e-9)
     assert w.clearance(np.array([t.state.position for t in f.ticks])).min() > 1.0
+
+
+def test_a_fly_out_pilot_leaves_the_column_while_climbing_and_ends_hovering_above_the_spot():
+    w = corner_world()
+    start, spot = np.array([-50.0, -50.0, 0.0]), np.array([50.0, 50.0, 0.0])
+    pilot = dataclasses.replace(PILOT, fly_out=True, end_hover_m=3.0)
+    f = fly(w, pilot, start, spot, yaw=math.pi)
+    assert f.outcome == "hovering" and f.collision is None
+    last = f.ticks[-1].state
+    assert not last.landed and last.position[2] == pytest.approx(-3.0, abs=0.25)
+    assert np.linalg.norm(last.position[:2] - spot[:2]) < 0.5 and f.ticks[-1].tick % IMAGE_TICKS == 0
+    z = np.array([t.state.position[2] for t in f.ticks])
+    xy = np.array([t.state.position[:2] for t in f.ticks])
+    below_cruise = z > -14.5
+    climbing = below_cruise & (np.arange(len(z)) < int(np.argmin(z)))
+    # Out along the first leg before cruise level: at least 5 m from the column while still low.
+    assert np.linalg.norm(xy[climbing] - start[:2], axis=1).max() > 5.0
+    # The climb's straight-up twin stays on the column until cruise level.
+    g = fly(w, PILOT, start, spot, yaw=math.pi)
+    gz = np.array([t.state.position[2] for t in g.ticks])
+    gxy = np.array([t.state.position[:2] for t in g.ticks])
+    g_climb = (gz > -14.5) & (np.arange(len(gz)) < int(np.argmin(gz)))
+    assert np.linalg.norm(gxy[g_climb] - start[:2], axis=1).max() < 0.5
+    assert w.clearance(np.array([t.state.position for t in f.ticks])).min() > 1.0
+    # The distance to the landing spot falls within 8 image steps (the no-progress window is 9).
+    d = np.linalg.norm(np.array([t.state.position for t in f.ticks if t.tick % IMAGE_TICKS == 0]) - spot, axis=1)
+    assert int(np.nonzero(np.diff(d) < 0)[0][0]) + 1 <= 8
 
 
 def test_yaw_is_constant_on_straight_legs_and_follows_the_flight_direction():
