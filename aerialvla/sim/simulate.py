@@ -22,9 +22,12 @@ closed-loop evaluation needs to spawn it again (server asset "<colour>_<category
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
+import json
 import math
 import multiprocessing
+import shutil
 import sys
 import time
 import uuid as uuidlib
@@ -32,10 +35,12 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
-from collections.abc import Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 
 import numpy as np
 from tqdm import tqdm
+
+from aerialvla.errors import AerialVLAError
 
 from aerialvla.sim.catalogue import CATALOGUE, place_targets
 from aerialvla.sim.expert import (
@@ -51,6 +56,8 @@ from aerialvla.sim.planner import endpoint_free
 from aerialvla.sim.recorder import EpisodeResult, EpisodeSpec, record_episode
 from aerialvla.sim.world import World
 from aerialvla.traveluav import CAMERAS, IMAGE_EVERY, LOG_DIR, list_ticks, write_split_files
+from pipeline.atomic import write_json_atomic
+from pipeline.hashing import source_fingerprint
 
 MAX_ATTEMPTS = 8
 UNSEEN_MAP_STYLE = "park"
@@ -238,6 +245,46 @@ def _image_frames(traj_dir: Path) -> int:
     return sum(1 for tick in list_ticks(traj_dir / LOG_DIR, ".json") if tick % IMAGE_EVERY == 0)
 
 
+RECORDING_FILE = "recording.json"  # beside the split files: what the episodes were recorded with
+
+
+class RecordingMismatch(AerialVLAError, ValueError):
+    """A folder holds episodes recorded with other settings (profile, seed, images, simulator code)."""
+
+
+def recording_settings(seed: int, profile: EpisodeProfile, images: bool) -> dict:
+    """What an episode's files depend on besides its map and index: resuming must not mix two."""
+    return {"seed": seed, "profile": dataclasses.asdict(profile), "images": images,
+            "simulator": source_fingerprint(__name__, ("aerialvla",))}
+
+
+def claim_folder(out_dir: Path, settings: dict) -> None:
+    """Record `settings` in a new recording folder, or check that a resumed one has them."""
+    path = out_dir / RECORDING_FILE
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if old != json.loads(json.dumps(settings)):
+            what = [k for k in settings if old.get(k) != json.loads(json.dumps(settings[k]))]
+            raise RecordingMismatch(f"{out_dir} holds a recording made with another {', '.join(what)}; "
+                                    "record into a new folder (or delete this one)")
+        return
+    if any(p.is_dir() and not p.name.startswith(".") for p in out_dir.iterdir()):
+        raise RecordingMismatch(f"{out_dir} holds episodes without {RECORDING_FILE} (an earlier version's recording, "
+                                "or not a recording); record into a new folder (or delete this one)")
+    write_json_atomic(path, settings)
+
+
+def cached_recording(out_dir: Path, record: Callable[[], SimulationReport]) -> SimulationReport:
+    """One of the toolkit's own cached recordings (data/...): recorded on first use, reused after,
+    and recorded afresh, whole, when it was made with other settings (a newer simulator)."""
+    try:
+        return record()
+    except RecordingMismatch as e:
+        print(f"{e}: it is the toolkit's own cache, so it is recorded again", file=sys.stderr)
+        shutil.rmtree(out_dir)
+        return record()
+
+
 def simulate(
     out_dir: Path,
     maps: Sequence[str] = DEFAULT_MAPS,
@@ -263,6 +310,7 @@ def simulate(
         style_of(m)  # unknown map names fail here, before any work
     if splits is not None and (unknown := set(splits) - set(SPLITS)):
         raise ValueError(f"unknown split(s) {sorted(unknown)}; choose from {', '.join(SPLITS)}")
+    claim_folder(out_dir, recording_settings(seed, profile, images))
     wanted = [(m, i) for m in maps for i in range(episodes[m] if isinstance(episodes, Mapping) else episodes)
               if splits is None or split_of(m, i) in splits]
     todo: list[tuple[str, int, str]] = []
@@ -285,7 +333,6 @@ def simulate(
                 _collect(results, failures, futures[fut], *fut.result(), bar)
     bar.close()
     failures.sort(key=lambda r: (list(maps).index(r.map_name), r.index, r.attempt))
-    splits: dict[str, list[tuple[str, int]]] = {s: [] for s in (*SPLITS, "test_unseen")}
     split_entries: dict[str, list[tuple[str, int]]] = {s: [] for s in (*SPLITS, "test_unseen")}
     missing = []
     for m, i in wanted:
@@ -322,13 +369,15 @@ EVAL_EPISODES = {"CityBlocks": 80, "LowTown": 80, "ForestPark": 20}
 
 def evaluation_recording(out_dir: Path, *, progress: bool = True, workers: int = 2) -> SimulationReport:
     """The seeded evaluation set `make eval` flies (simulated on first use, reused after)."""
-    return simulate(out_dir, tuple(EVAL_EPISODES), EVAL_EPISODES, EVAL_SEED, workers, progress,
-                    profile=BENCHMARK_PROFILE, splits=TEST_SPLITS, images=False)
+    return cached_recording(out_dir, lambda: simulate(out_dir, tuple(EVAL_EPISODES), EVAL_EPISODES, EVAL_SEED, workers,
+                                                      progress, profile=BENCHMARK_PROFILE, splits=TEST_SPLITS,
+                                                      images=False))
 
 
 def default_recording(out_dir: Path, *, progress: bool = True, workers: int = 2) -> Path:
     """The fixed seeded recording `make curate` uses with no arguments: the three default maps,
     DEFAULT_EPISODES short episodes each (QUICK_PROFILE). Simulated on first use, reused after."""
-    simulate(out_dir, DEFAULT_MAPS, DEFAULT_EPISODES, DEFAULT_SEED, workers, progress, profile=QUICK_PROFILE)
+    cached_recording(out_dir, lambda: simulate(out_dir, DEFAULT_MAPS, DEFAULT_EPISODES, DEFAULT_SEED, workers, progress,
+                                               profile=QUICK_PROFILE))
     return Path(out_dir)
 

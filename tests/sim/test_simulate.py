@@ -34,7 +34,7 @@ def test_one_episode_is_written_in_the_traveluav_layout(tmp_path):
     uid = sim.episode_uuid(5, "CityBlocks", 0)
     assert r.uuid == uid and uuid.UUID(uid).version == 4
     traj = tmp_path / "CityBlocks" / uid
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["CityBlocks", *sorted(tu.SPLIT_FILES.values())]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["CityBlocks", sim.RECORDING_FILE, *tu.SPLIT_FILES.values()])
     logs = sorted(tu.list_ticks(traj / "log", ".json"))
     assert logs == list(range(r.n_ticks)) and r.n_ticks % 5 == 1  # 0..N-1, ending on an image tick
     images = list(range(0, r.n_ticks, 5))
@@ -182,7 +182,9 @@ def test_the_scene_file_names_what_the_episode_spawned_and_images_can_be_left_ou
     a, b = tmp_path / "a" / "LowTown" / uid, tmp_path / "b" / "LowTown" / uid
     assert sorted(p.name for p in b.iterdir()) == ["log", "mark.json", "object_description.json", "scene_objects.json"]
     ha, hb = tree_hashes(tmp_path / "a"), tree_hashes(tmp_path / "b")
-    assert {k: v for k, v in ha.items() if "camera" not in k} == hb  # same flight, same split files (frame counts)
+    # same flight, same split files (frame counts); only the recorded settings say images differ
+    assert {k: v for k, v in ha.items() if "camera" not in k and k != sim.RECORDING_FILE} == {
+        k: v for k, v in hb.items() if k != sim.RECORDING_FILE}
     assert without.splits == with_images.splits and with_images.splits["train"] == [(f"LowTown/{uid}", r.n_image_frames)]
     # the objects are the attempt's target and the two distractors placed for it, as the server spawns them
     world, spec, _ = sim.prepare_attempt("LowTown", 9, 0, r.attempt, TINY)
@@ -194,3 +196,22 @@ def test_the_scene_file_names_what_the_episode_spawned_and_images_can_be_left_ou
     for o, obj in zip(scene, expected):
         assert o.asset == f"{obj.colour}_{obj.category}" and o.position == obj.position and o.scale == (1.0, 1.0, 1.0)
         assert yaw_of(o.orientation) == pytest.approx(obj.yaw, abs=1e-12)
+
+
+def test_a_folder_recorded_with_other_settings_is_refused_and_a_cache_is_recorded_again(tmp_path):
+    first = tmp_path / "first"
+    sim.simulate(first, ["CityBlocks"], 1, 5, 1, progress=False, profile=TINY)
+    settings = json.loads((first / sim.RECORDING_FILE).read_text())
+    assert settings["seed"] == 5 and settings["images"] is True and settings["profile"]["start_distance"] == [20.0, 25.0]
+    with pytest.raises(sim.RecordingMismatch, match="another seed"):
+        sim.simulate(first, ["CityBlocks"], 2, 6, 1, progress=False, profile=TINY)
+    with pytest.raises(sim.RecordingMismatch, match="another profile, images"):
+        sim.simulate(first, ["CityBlocks"], 1, 5, 1, progress=False, profile=sim.QUICK_PROFILE, images=False)
+    legacy = tmp_path / "legacy"
+    (legacy / "CityBlocks" / "some-uuid").mkdir(parents=True)
+    with pytest.raises(sim.RecordingMismatch, match="without recording.json"):
+        sim.simulate(legacy, ["CityBlocks"], 1, 5, 1, progress=False, profile=TINY)
+    # The toolkit's own caches are recorded again, whole: the stray folder is gone.
+    report = sim.cached_recording(legacy, lambda: sim.simulate(legacy, ["CityBlocks"], 1, 5, 1, progress=False, profile=TINY))
+    assert len(report.written) == 1 and not (legacy / "CityBlocks" / "some-uuid").exists()
+    assert tree_hashes(legacy) == tree_hashes(first)
