@@ -60,6 +60,19 @@ SpawnOpt = Annotated[Optional[Path], typer.Option("--spawn-areas", help="map_spa
 LicenseOpt = Annotated[Optional[str], typer.Option("--license", help="Licence id for the data card's front matter "
                                                    "(e.g. cc-by-4.0; config key dataset.license). Default: unknown.")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", help="No progress bars.")]
+CurateWorkersOpt = Annotated[Optional[int], typer.Option("--workers", min=1, help="Worker processes (output bytes do not "
+                             "depend on it). Default: the CPU count, at most 8. With --executor ray: the CPUs of the Ray "
+                             "started here (default: all), or with a cluster the tasks run at once (default: all its CPUs).")]
+ExecutorOpt = Annotated[str, typer.Option("--executor", help="Where the tasks run: local (processes on this machine) or "
+                        "ray (Ray tasks, on this machine or a cluster; `pip install 'aerialvla-data[ray]'`). Output bytes "
+                        "do not depend on it.")]
+RayAddressOpt = Annotated[Optional[str], typer.Option("--ray-address", help="With --executor ray: HOST:PORT of a running "
+                          "Ray cluster's head, or auto. Default: $RAY_ADDRESS (set by `ray job submit`), else a Ray "
+                          "started on this machine for the run.")]
+RayRetriesOpt = Annotated[int, typer.Option("--ray-retries", min=0, help="With --executor ray: re-runs of a task whose "
+                          "worker died or that raised; a task failing every attempt is named, the others' work is kept.")]
+RayTimeoutOpt = Annotated[float, typer.Option("--ray-timeout", min=0.1, help="With --executor ray: seconds to wait for "
+                          "--ray-address to answer.")]
 
 
 def recorded_path(path: Path) -> str:
@@ -108,6 +121,35 @@ def _embedded_source(progress: bool) -> Path:
     return default_recording(DEFAULT_EMBEDDED, progress=progress)
 
 
+def _check_executor(executor: str, ray_address: str | None) -> None:
+    """Before any work (the default source may take a minute to simulate): a known executor, installed."""
+    from pipeline.executors import check_executor
+
+    check_executor(executor)
+    if ray_address is not None and executor != "ray":
+        fail("--ray-address needs --executor ray")
+
+
+def _open_executor(executor: str, workers: int | None, ray_address: str | None, ray_retries: int, ray_timeout: float,
+                   stages: Any) -> Any:
+    from pipeline.executors import open_executor
+    from pipeline.run import stage_modules
+
+    return open_executor(executor, workers=workers if executor == "ray" else workers or _default_workers(),
+                         preload=stage_modules(stages), address=ray_address, retries=ray_retries,
+                         connect_timeout_s=ray_timeout)
+
+
+def _run_errors() -> tuple[type[Exception], ...]:
+    """The failures a run reports in one line: bad input, an executor that cannot run, tasks that failed."""
+    from pipeline.executors import ExecutorError
+    from pipeline.parts import StageOrderError
+    from pipeline.run import ReconciliationError
+    from pipeline.runner import TaskFailedError, WorkerMismatchError
+
+    return AerialVLAError, ExecutorError, ReconciliationError, StageOrderError, TaskFailedError, WorkerMismatchError
+
+
 def _print_stage(report: Any) -> None:
     c = report.manifest["counts"]
     drops = ", ".join(f"{k} {v}" for k, v in {**c["dropped"], **c["quarantined"]}.items()) or "none"
@@ -118,28 +160,35 @@ def _print_stage(report: Any) -> None:
 @app.command()
 def curate(
     source: SourceOpt = None, out: OutOpt = None, config: ConfigOpt = None, preset: PresetOpt = None,
-    workers: WorkersOpt = _default_workers(), splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
+    workers: CurateWorkersOpt = None, splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
     license: LicenseOpt = None,
     card_dir: Annotated[Path, typer.Option("--card-dir", help="Where the data card goes (one folder per dataset).")] = DEFAULT_CARDS,
-    quiet: QuietOpt = False,
+    executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = 3,
+    ray_timeout: RayTimeoutOpt = 30.0, quiet: QuietOpt = False,
 ) -> None:
     """Curate a dataset: every stage, then the ledger, the manifest and the data card.
 
     Stages: ingest, mosaic, hints, geofilter, binning, shards. Completed work is skipped; an
     interrupted run resumes where it stopped, with byte-identical results. The source is recorded
-    as given (a relative path) or by its folder name, never as an absolute path."""
+    as given (a relative path) or by its folder name, never as an absolute path.
+
+    With `--executor ray` the per-trajectory chains and the shard tasks run as Ray tasks, on a Ray
+    started here or on the cluster at `--ray-address`; the bytes written are the same."""
     from aerialvla.run_manifest import RunManifest
-    from pipeline.run import ReconciliationError, run_pipeline
+    from pipeline.run import run_pipeline
     from stages import all_stages
 
     try:
+        _check_executor(executor, ray_address)
         ctx, header = _context(source, out, config, preset, splits, spawn_areas, license, not quiet)
-        typer.echo(f"curating {header['dataset']['source']} -> {ctx.out_dir} (preset {ctx.config['preset']}, "
-                   f"{workers} worker(s))", err=True)
-        report = run_pipeline(all_stages(), ctx, workers=workers, progress=not quiet, header=header, on_stage=_print_stage)
+        stages = all_stages()
+        with _open_executor(executor, workers, ray_address, ray_retries, ray_timeout, stages) as ex:
+            typer.echo(f"curating {header['dataset']['source']} -> {ctx.out_dir} (preset {ctx.config['preset']}, "
+                       f"{ex.describe()})", err=True)
+            report = run_pipeline(stages, ctx, executor=ex, progress=not quiet, header=header, on_stage=_print_stage)
         card = _write_cards(ctx.out_dir, card_dir / ctx.config["name"])
         m = RunManifest.from_json(report.manifest)
-    except (AerialVLAError, ReconciliationError) as e:
+    except _run_errors() as e:
         fail(str(e))
     t, g = m.totals, m.geofilter
     typer.echo(f"frames in {t.received}: kept {t.kept}, dropped {t.dropped} (geofilter {g.drop_percent_of_input:.2f}% "
@@ -164,17 +213,20 @@ def _write_cards(run: Path, card_dir: Path) -> Path:
 def _make_stage_command(name: str) -> None:
     def command(
         source: SourceOpt = None, out: OutOpt = None, config: ConfigOpt = None, preset: PresetOpt = None,
-        workers: WorkersOpt = _default_workers(), splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
-        quiet: QuietOpt = False,
+        workers: CurateWorkersOpt = None, splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
+        executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = 3,
+        ray_timeout: RayTimeoutOpt = 30.0, quiet: QuietOpt = False,
     ) -> None:
-        from pipeline.parts import StageOrderError
         from pipeline.run import run_pipeline
         from stages import all_stages
 
         try:
+            _check_executor(executor, ray_address)
             ctx, _ = _context(source, out, config, preset, splits, spawn_areas, None, not quiet)
-            run_pipeline(all_stages(), ctx, workers=workers, progress=not quiet, only=name, on_stage=_print_stage)
-        except (AerialVLAError, StageOrderError) as e:
+            stages = all_stages()
+            with _open_executor(executor, workers, ray_address, ray_retries, ray_timeout, stages) as ex:
+                run_pipeline(stages, ctx, executor=ex, progress=not quiet, only=name, on_stage=_print_stage)
+        except _run_errors() as e:
             fail(str(e))
 
     command.__doc__ = f"Run the {name} stage alone (skipped when its inputs and config are unchanged)."

@@ -50,7 +50,7 @@ def run_pipeline(stages: Sequence[Stage], ctx: RunContext, *, workers: int = 1, 
     remove_stale_temps(ctx.out_dir)  # a killed run's half-written files, wherever they were headed
     groups = [[s] for s in stages if s.name == only] if only is not None else _chains(stages)
     own = executor is None
-    ex = local_executor(workers, preload=sorted({type(s).__module__ for s in stages})) if own else executor
+    ex = local_executor(workers, preload=stage_modules(stages)) if own else executor
     try:
         for group in groups:
             done = (run_chain(group, ctx, executor=ex, progress=progress) if len(group) > 1
@@ -62,6 +62,8 @@ def run_pipeline(stages: Sequence[Stage], ctx: RunContext, *, workers: int = 1, 
     finally:
         if own:
             ex.close()
+    # a worker killed mid-write (and re-run elsewhere) leaves its temporary behind: none outlives a run
+    remove_stale_temps(ctx.out_dir)
     if only is not None:
         return RunReport(reports, {})
 
@@ -72,6 +74,11 @@ def run_pipeline(stages: Sequence[Stage], ctx: RunContext, *, workers: int = 1, 
     reconcile(manifest)
     write_json_atomic(ctx.out_dir / MANIFEST_FILE, manifest)
     return RunReport(reports, manifest)
+
+
+def stage_modules(stages: Sequence[Stage]) -> list[str]:
+    """The modules defining the stages: what an executor's workers import up front."""
+    return sorted({type(s).__module__ for s in stages})
 
 
 def _chains(stages: Sequence[Stage]) -> list[list[Stage]]:

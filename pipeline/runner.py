@@ -4,14 +4,19 @@ Resume rules (datatrove's): a task whose sidecar holds the same fingerprint, and
 disk at the size the sidecar recorded, is done; a stage whose `_SUCCESS` marker holds the same
 fingerprint and input hash is skipped whole. A part is committed before its sidecar (see
 `pipeline.parts`), so a SIGKILL at any point loses at most the tasks in flight.
+
+A job first checks that its worker sees the run as planned (the same stage code and config, the run
+folder and the source at their paths): on a cluster, a node with another version of the toolkit or
+without the shared filesystem fails by name instead of writing other bytes or writing elsewhere.
 """
 
 from __future__ import annotations
 
 import json
+import socket
 import sys
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,10 +26,20 @@ from tqdm import tqdm
 
 from pipeline import parts
 from pipeline.atomic import remove_stale_temps, write_json_atomic
-from pipeline.executors import Executor
+from pipeline.executors import Executor, JobError
 from pipeline.hashing import stable_hash
 from pipeline.parts import STAGE_MANIFEST, SUCCESS, StageOrderError
 from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Stage, Task
+
+
+class TaskFailedError(RuntimeError):
+    """Tasks failed on every attempt the executor made; the other tasks' parts are committed, so a
+    rerun resumes from them."""
+
+
+class WorkerMismatchError(RuntimeError):
+    """A worker does not see the run as it was planned: other stage code or config, or no run
+    folder or source at their paths."""
 
 
 def stage_fingerprint(stage: Stage, ctx: RunContext) -> dict[str, str]:
@@ -84,8 +99,25 @@ def _execute(stage: Stage, task: Task, ctx: RunContext, stage_fp: str) -> dict[s
     return side | {"skipped": False}
 
 
+_confirmed: set[str] = set()  # stage fingerprints this process computed itself
+
+
+def _check_worker(steps: Sequence[tuple[Stage, str]], ctx: RunContext) -> None:
+    for folder, what in ((ctx.out_dir, "run folder"), (ctx.source_root, "source")):
+        if not folder.is_dir():
+            raise WorkerMismatchError(f"the {what} {folder} is not visible on {socket.gethostname()}: every worker "
+                                      "must see the run folder and the source at the paths the run was started with")
+    for stage, stage_fp in steps:
+        if stage_fp not in _confirmed:
+            if stable_hash(stage_fingerprint(stage, ctx)) != stage_fp:
+                raise WorkerMismatchError(f"stage {stage.name!r} has other code or config on {socket.gethostname()} "
+                                          "than where the run was planned: install the same toolkit version on every worker")
+            _confirmed.add(stage_fp)
+
+
 def execute_task(stage: Stage, task: Task, ctx: RunContext, stage_fp: str) -> dict[str, Any]:
     """One task of a stage that runs alone; returns once its part is committed."""
+    _check_worker([(stage, stage_fp)], ctx)
     side = _execute(stage, task, ctx, stage_fp)
     parts.wait_for_commits()
     return side
@@ -94,6 +126,7 @@ def execute_task(stage: Stage, task: Task, ctx: RunContext, stage_fp: str) -> di
 def execute_chain(steps: list[tuple[Stage, str]], task: Task, ctx: RunContext) -> list[dict[str, Any]]:
     """One task through several stages in a row (in one worker), parts handed on in memory;
     returns their sidecars once every part is committed."""
+    _check_worker(steps, ctx)
     with parts.chain_memory():
         out = [_execute(stage, task, ctx, fp_hash) for stage, fp_hash in steps]
         parts.wait_for_commits()
@@ -122,9 +155,27 @@ def _plan(stage: Stage, ctx: RunContext, *, produced_here: tuple[str, ...] = ())
         if up not in produced_here and not (ctx.stage_dir(up) / SUCCESS).exists():
             raise StageOrderError(f"stage {stage.name!r} reads {up!r}, which has not completed in {ctx.out_dir}; run it first")
     remove_stale_temps(ctx.stage_dir(stage.name))
+    ctx.stage_dir(stage.name).mkdir(parents=True, exist_ok=True)  # the run folder exists before any job looks
     fp = stage_fingerprint(stage, ctx)
     tasks = sorted(stage.plan(ctx), key=lambda t: t.key)
     return _Plan(stage, tasks, fp, stable_hash(fp))
+
+
+def _results(executor: Executor, fn: Callable[..., Any], jobs: list[tuple[Any, ...]],
+             names: list[str]) -> Iterator[tuple[int, Any]]:
+    """The executor's results; jobs that failed every attempt become one TaskFailedError naming them."""
+    try:
+        yield from executor.imap_unordered(fn, jobs)
+    except JobError as e:
+        failed = [(names[i], cause) for i, cause in e.failures.items()]
+        if len(failed) == 1:
+            what = f"task {failed[0][0]} failed on all {e.attempts} attempt(s): {failed[0][1]}"
+        else:
+            listed = "; ".join(f"{name}: {cause}" for name, cause in failed[:3])
+            more = f"; and {len(failed) - 3} more" if len(failed) > 3 else ""
+            what = f"{len(failed)} tasks failed on all {e.attempts} attempt(s): {listed}{more}"
+        raise TaskFailedError(f"{what}; the other tasks' work is kept, "
+                              "rerun to resume") from None
 
 
 def _bar(total: int, desc: str, progress: bool) -> tqdm:
@@ -153,7 +204,8 @@ def run_stage(stage: Stage, ctx: RunContext, *, executor: Executor, progress: bo
 
     sidecars: dict[str, dict[str, Any]] = {}
     with _bar(len(tasks), f"{stage.name:>9}", progress) as bar:
-        for i, side in executor.imap_unordered(execute_task, [(stage, t, ctx, plan.fp_hash) for t in tasks]):
+        jobs = [(stage, t, ctx, plan.fp_hash) for t in tasks]
+        for i, side in _results(executor, execute_task, jobs, [f"{stage.name} {t.key} ({t.id})" for t in tasks]):
             sidecars[tasks[i].id] = side
             bar.update(1)
     return _finish(plan, ctx, sidecars)
@@ -173,7 +225,7 @@ def run_chain(stages: list[Stage], ctx: RunContext, *, executor: Executor, progr
     jobs = [([(plans[i].stage, plans[i].fp_hash) for i in idx], t, ctx) for t, idx in zip(first, chained)]
     desc = f"{names[0]}..{names[-1]}" if len(names) > 1 else names[0]
     with _bar(len(first), desc, progress) as bar:
-        for n, sides in executor.imap_unordered(execute_chain, jobs):
+        for n, sides in _results(executor, execute_chain, jobs, [f"{desc} {t.key} ({t.id})" for t in first]):
             for i, side in zip(chained[n], sides):
                 sidecars[i][first[n].id] = side
             bar.update(1)
