@@ -15,7 +15,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	# torch first, pinned: an unpinned torch (asked by peft) pulls a multi-GB CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[test]'
+	# The ray extra too: `make test` then covers `--executor ray` (about 20 s on one local Ray shared by
+	# the session); without it those tests skip.
+	$(BIN)/pip install --quiet -e '.[test,ray]'
 	touch $(STAMP)
 
 curate: $(STAMP)

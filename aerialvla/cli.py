@@ -125,9 +125,9 @@ def _check_executor(executor: str, ray_address: str | None) -> None:
     """Before any work (the default source may take a minute to simulate): a known executor, installed."""
     from pipeline.executors import check_executor
 
-    check_executor(executor)
     if ray_address is not None and executor != "ray":
         fail("--ray-address needs --executor ray")
+    check_executor(executor, ray_address)
 
 
 def _open_executor(executor: str, workers: int | None, ray_address: str | None, ray_retries: int, ray_timeout: float,

@@ -102,15 +102,20 @@ def local_executor(workers: int, preload: Sequence[str] = ()) -> Executor:
     return InlineExecutor() if workers <= 1 else ProcessExecutor(workers, preload)
 
 
-def check_executor(name: str) -> None:
-    """Fail early, before any work, on an unknown name or a missing optional package."""
+def check_executor(name: str, address: str | None = None) -> None:
+    """Fail early, before any work, on an unknown name, a missing optional package or a malformed
+    cluster address."""
     if name not in EXECUTORS:
         raise ExecutorError(f"unknown executor {name!r}; choose one of {', '.join(EXECUTORS)}")
     if name == "ray":
         try:
             import ray  # noqa: F401 - only asks whether the extra is installed
         except ImportError as e:
-            raise ExecutorError(f"--executor ray needs the ray package ({e}): {RAY_INSTALL}") from None
+            raise ExecutorError(f"the ray executor needs Ray, an optional extra ({e}): {RAY_INSTALL}") from None
+        if address is not None:
+            from pipeline.ray_executor import parse_address
+
+            parse_address(address)
 
 
 def open_executor(name: str, *, workers: int | None = None, preload: Sequence[str] = (), address: str | None = None,
@@ -118,7 +123,7 @@ def open_executor(name: str, *, workers: int | None = None, preload: Sequence[st
     """The executor called `name`. local: `workers` processes (default 1: inline). ray: Ray tasks on
     the cluster at `address` (default $RAY_ADDRESS, else a Ray started here with `workers` CPUs),
     at most `workers` at once, each retried `retries` times; see `pipeline.ray_executor`."""
-    check_executor(name)
+    check_executor(name, address)
     if name == "local":
         return local_executor(workers or 1, preload)
     from pipeline.ray_executor import RayExecutor

@@ -126,12 +126,14 @@ def _first_line(err: BaseException) -> str:
     return (f"{type(err).__name__}: {lines[0]}" if lines else type(err).__name__)[:300]
 
 
-def parse_address(address: str) -> tuple[str, int]:
-    """HOST and PORT of HOST:PORT or ray://HOST:PORT."""
-    hostport = address.removeprefix("ray://")
-    host, _, port = hostport.rpartition(":")
+def parse_address(address: str) -> tuple[str, int] | None:
+    """HOST and PORT of a cluster's HOST:PORT (its head's GCS); None for "auto" (the cluster
+    `ray start` last started on this machine)."""
+    if address == "auto":
+        return None
+    host, _, port = address.rpartition(":")
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ExecutorError(f"--ray-address {address!r} is not HOST:PORT, ray://HOST:PORT or auto")
+        raise ExecutorError(f"--ray-address {address!r} is not HOST:PORT or auto")
     return host.strip("[]"), int(port)
 
 
@@ -140,10 +142,9 @@ def _join(address: str, timeout_s: float) -> None:
     minutes): a TCP probe first (nothing listening, no route), then `ray.init` on a helper thread
     that is abandoned when it does not return in time (something that is no Ray answered)."""
     start = time.monotonic()
-    if address != "auto":
-        host, port = parse_address(address)
+    if (hostport := parse_address(address)) is not None:
         try:
-            socket.create_connection((host, port), timeout=max(timeout_s, 0.1)).close()
+            socket.create_connection(hostport, timeout=max(timeout_s, 0.1)).close()
         except OSError as e:
             raise ExecutorError(f"no Ray cluster at {address}: {e.strerror or e} (waited at most {timeout_s:g} s)") from None
     outcome: list[BaseException | None] = []

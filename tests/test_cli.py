@@ -270,14 +270,15 @@ def test_inspect_missing_file_exits_2(tmp_path: Path) -> None:
 
 HELP = {
     ("curate",): ["--source", "--out", "--config", "--preset", "--workers", "--splits", "--spawn-areas", "--license",
-                  "--card-dir", "--quiet"],
+                  "--card-dir", "--executor", "--ray-address", "--ray-retries", "--ray-timeout", "--quiet"],
     ("validate",): ["RUN"],
     ("inspect",): ["FILE", "--frame", "--export", "--json"],
     ("viz",): ["RUN", "--out", "--max-frames", "--source"],
     ("card",): ["RUN", "--card-dir"],
     ("version",): [],
     ("stage",): ["ingest", "mosaic", "hints", "geofilter", "binning", "shards"],
-    **{("stage", s): ["--source", "--out", "--config", "--preset", "--workers", "--splits", "--spawn-areas", "--quiet"]
+    **{("stage", s): ["--source", "--out", "--config", "--preset", "--workers", "--splits", "--spawn-areas", "--executor",
+                      "--ray-address", "--ray-retries", "--ray-timeout", "--quiet"]
        for s in ("ingest", "mosaic", "hints", "geofilter", "binning", "shards")},
 }
 
