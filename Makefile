@@ -63,6 +63,7 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench_sim_rpc.py
 	$(BIN)/python scripts/bench_export.py
 	$(BIN)/python scripts/bench_eval_step.py
+	$(BIN)/python scripts/bench_ray.py
 
 clean:
 	rm -rf runs/ data/embedded/ data/benchmark/eval/ build/
