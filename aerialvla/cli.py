@@ -73,6 +73,10 @@ RayRetriesOpt = Annotated[int, typer.Option("--ray-retries", min=0, help="With -
                           "worker died or that raised; a task failing every attempt is named, the others' work is kept.")]
 RayTimeoutOpt = Annotated[float, typer.Option("--ray-timeout", min=0.1, help="With --executor ray: seconds to wait for "
                           "--ray-address to answer.")]
+RayRootOpt = Annotated[Optional[Path], typer.Option("--ray-root", help="With --executor ray, when the workers' nodes mount "
+                       "the shared filesystem elsewhere: its mount point here. The source and the run folder must lie "
+                       "under it; a worker finds them under the folder its node exports as AERIALVLA_RAY_ROOT. "
+                       "Default: the workers see them at the same paths.")]
 
 
 def recorded_path(path: Path) -> str:
@@ -121,23 +125,32 @@ def _embedded_source(progress: bool) -> Path:
     return default_recording(DEFAULT_EMBEDDED, progress=progress)
 
 
-def _check_executor(executor: str, ray_address: str | None) -> None:
+def _check_executor(executor: str, ray_address: str | None, ray_root: Path | None) -> None:
     """Before any work (the default source may take a minute to simulate): a known executor, installed."""
     from pipeline.executors import check_executor
 
-    if ray_address is not None and executor != "ray":
-        fail("--ray-address needs --executor ray")
+    for option, value in (("--ray-address", ray_address), ("--ray-root", ray_root)):
+        if value is not None and executor != "ray":
+            fail(f"{option} needs --executor ray")
+    if ray_root is not None and not ray_root.is_dir():
+        fail(f"--ray-root {ray_root} is not a folder")
     check_executor(executor, ray_address)
 
 
 def _open_executor(executor: str, workers: int | None, ray_address: str | None, ray_retries: int, ray_timeout: float,
-                   stages: Any) -> Any:
+                   ray_root: Path | None, ctx: Any, stages: Any) -> Any:
     from pipeline.executors import open_executor
     from pipeline.run import stage_modules
 
+    root = ray_root.resolve() if ray_root is not None else None
+    if root is not None:
+        named = [("run folder", ctx.out_dir), ("source", ctx.source_root), *((k, v) for k, v in ctx.inputs.items() if v)]
+        for what, path in named:
+            if not Path(path).is_relative_to(root):
+                fail(f"the {what.replace('_', ' ')} {path} is not under --ray-root {ray_root}")
     return open_executor(executor, workers=workers if executor == "ray" else workers or _default_workers(),
                          preload=stage_modules(stages), address=ray_address, retries=ray_retries,
-                         connect_timeout_s=ray_timeout)
+                         connect_timeout_s=ray_timeout, root=None if root is None else str(root))
 
 
 def _run_errors() -> tuple[type[Exception], ...]:
@@ -164,7 +177,7 @@ def curate(
     license: LicenseOpt = None,
     card_dir: Annotated[Path, typer.Option("--card-dir", help="Where the data card goes (one folder per dataset).")] = DEFAULT_CARDS,
     executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = 3,
-    ray_timeout: RayTimeoutOpt = 30.0, quiet: QuietOpt = False,
+    ray_timeout: RayTimeoutOpt = 30.0, ray_root: RayRootOpt = None, quiet: QuietOpt = False,
 ) -> None:
     """Curate a dataset: every stage, then the ledger, the manifest and the data card.
 
@@ -179,10 +192,10 @@ def curate(
     from stages import all_stages
 
     try:
-        _check_executor(executor, ray_address)
+        _check_executor(executor, ray_address, ray_root)
         ctx, header = _context(source, out, config, preset, splits, spawn_areas, license, not quiet)
         stages = all_stages()
-        with _open_executor(executor, workers, ray_address, ray_retries, ray_timeout, stages) as ex:
+        with _open_executor(executor, workers, ray_address, ray_retries, ray_timeout, ray_root, ctx, stages) as ex:
             typer.echo(f"curating {header['dataset']['source']} -> {ctx.out_dir} (preset {ctx.config['preset']}, "
                        f"{ex.describe()})", err=True)
             report = run_pipeline(stages, ctx, executor=ex, progress=not quiet, header=header, on_stage=_print_stage)
@@ -215,16 +228,16 @@ def _make_stage_command(name: str) -> None:
         source: SourceOpt = None, out: OutOpt = None, config: ConfigOpt = None, preset: PresetOpt = None,
         workers: CurateWorkersOpt = None, splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
         executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = 3,
-        ray_timeout: RayTimeoutOpt = 30.0, quiet: QuietOpt = False,
+        ray_timeout: RayTimeoutOpt = 30.0, ray_root: RayRootOpt = None, quiet: QuietOpt = False,
     ) -> None:
         from pipeline.run import run_pipeline
         from stages import all_stages
 
         try:
-            _check_executor(executor, ray_address)
+            _check_executor(executor, ray_address, ray_root)
             ctx, _ = _context(source, out, config, preset, splits, spawn_areas, None, not quiet)
             stages = all_stages()
-            with _open_executor(executor, workers, ray_address, ray_retries, ray_timeout, stages) as ex:
+            with _open_executor(executor, workers, ray_address, ray_retries, ray_timeout, ray_root, ctx, stages) as ex:
                 run_pipeline(stages, ctx, executor=ex, progress=not quiet, only=name, on_stage=_print_stage)
         except _run_errors() as e:
             fail(str(e))

@@ -119,13 +119,14 @@ def check_executor(name: str, address: str | None = None) -> None:
 
 
 def open_executor(name: str, *, workers: int | None = None, preload: Sequence[str] = (), address: str | None = None,
-                  retries: int = 3, connect_timeout_s: float = 30.0) -> Executor:
+                  retries: int = 3, connect_timeout_s: float = 30.0, root: str | None = None) -> Executor:
     """The executor called `name`. local: `workers` processes (default 1: inline). ray: Ray tasks on
     the cluster at `address` (default $RAY_ADDRESS, else a Ray started here with `workers` CPUs),
-    at most `workers` at once, each retried `retries` times; see `pipeline.ray_executor`."""
+    at most `workers` at once, each retried `retries` times, paths under `root` rebased on the
+    workers; see `pipeline.ray_executor`."""
     check_executor(name, address)
     if name == "local":
         return local_executor(workers or 1, preload)
     from pipeline.ray_executor import RayExecutor
 
-    return RayExecutor(address=address, workers=workers, retries=retries, connect_timeout_s=connect_timeout_s)
+    return RayExecutor(address=address, workers=workers, retries=retries, connect_timeout_s=connect_timeout_s, root=root)

@@ -12,6 +12,11 @@ cluster, reached within `connect_timeout_s` or not at all; without one, a Ray is
 machine with `workers` CPUs and shut down on `close()`. A Ray this process already joined is used
 as it is (and left running).
 
+Paths: a job's RunContext names the source and the run folder as this machine sees them. Workers
+must see them too: at the same paths, or, given `root` (the shared filesystem's mount point here),
+under the folder their node names in $AERIALVLA_RAY_ROOT (exported where `ray start` runs), to
+which each job's paths are rebased on the worker.
+
 Failures: Ray re-runs a task whose worker died (killed, out of memory, node lost) or raised, up to
 `retries` times; a re-run finds the parts its earlier attempt committed and skips them. A task that
 fails every attempt is set aside, the others run to completion (their parts are committed), and
@@ -28,19 +33,25 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
 from typing import Any
 
 import ray
 
 from pipeline.executors import Executor, ExecutorError, JobError
+from pipeline.stage import RunContext
 
 # The name Ray gives the tasks (the dashboard's, and the worker's process title while it runs one:
 # "ray::aerialvla-job").
 TASK_NAME = "aerialvla-job"
 DEFAULT_RETRIES = 3  # Ray's own default for tasks
+ROOT_ENV = "AERIALVLA_RAY_ROOT"  # on a worker's node: where it mounts the driver's `root`
 
 
-def _run_job(fn: Callable[..., Any], *job: Any) -> Any:
+def _run_job(root: str | None, fn: Callable[..., Any], *job: Any) -> Any:
+    here = os.environ.get(ROOT_ENV)
+    if root is not None and here and here != root:
+        job = tuple(a.rebased(Path(root), Path(here)) if isinstance(a, RunContext) else a for a in job)
     return fn(*job)
 
 
@@ -51,7 +62,7 @@ class RayExecutor(Executor):
     the CPUs it had when it was joined)."""
 
     def __init__(self, *, address: str | None = None, workers: int | None = None, retries: int = DEFAULT_RETRIES,
-                 connect_timeout_s: float = 30.0, temp_dir: str | None = None) -> None:
+                 connect_timeout_s: float = 30.0, root: str | None = None, temp_dir: str | None = None) -> None:
         if retries < 0:
             raise ExecutorError(f"retries must be >= 0, not {retries}")
         address = address or os.environ.get("RAY_ADDRESS") or None
@@ -73,6 +84,7 @@ class RayExecutor(Executor):
         started_here = self._owned and address is None
         self.window = workers if workers and not started_here else max(2 * self.cpus, 1)
         self.attempts = retries + 1
+        self.root = root
         self._task = ray.remote(_run_job).options(name=TASK_NAME, num_cpus=1, max_retries=retries,
                                                   retry_exceptions=True)
 
@@ -86,7 +98,7 @@ class RayExecutor(Executor):
                 nxt = next(queue, None)
                 if nxt is None:
                     return
-                pending[self._task.remote(fn, *nxt[1])] = nxt[0]
+                pending[self._task.remote(self.root, fn, *nxt[1])] = nxt[0]
 
         refill()
         try:

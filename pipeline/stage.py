@@ -11,7 +11,7 @@ stages.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -67,6 +67,18 @@ class RunContext:
 
     def read_sidecar(self, stage: str, task_id: str) -> dict[str, Any] | None:
         return parts.read_sidecar(self.out_dir, stage, task_id)
+
+    def rebased(self, old: Path, new: Path) -> RunContext:
+        """The same run seen from a machine that mounts the folder `old` at `new`: every path
+        under `old` moves under `new`, the others stay."""
+        def move(path: str | Path) -> Path:
+            try:
+                return Path(new) / Path(path).relative_to(old)
+            except ValueError:
+                return Path(path)
+
+        return replace(self, out_dir=move(self.out_dir), source_root=move(self.source_root),
+                       inputs={k: None if v is None else str(move(v)) for k, v in self.inputs.items()})
 
 
 @dataclass

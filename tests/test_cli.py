@@ -270,7 +270,7 @@ def test_inspect_missing_file_exits_2(tmp_path: Path) -> None:
 
 HELP = {
     ("curate",): ["--source", "--out", "--config", "--preset", "--workers", "--splits", "--spawn-areas", "--license",
-                  "--card-dir", "--executor", "--ray-address", "--ray-retries", "--ray-timeout", "--quiet"],
+                  "--card-dir", "--executor", "--ray-address", "--ray-retries", "--ray-timeout", "--ray-root", "--quiet"],
     ("validate",): ["RUN"],
     ("inspect",): ["FILE", "--frame", "--export", "--json"],
     ("viz",): ["RUN", "--out", "--max-frames", "--source"],
@@ -278,7 +278,7 @@ HELP = {
     ("version",): [],
     ("stage",): ["ingest", "mosaic", "hints", "geofilter", "binning", "shards"],
     **{("stage", s): ["--source", "--out", "--config", "--preset", "--workers", "--splits", "--spawn-areas", "--executor",
-                      "--ray-address", "--ray-retries", "--ray-timeout", "--quiet"]
+                      "--ray-address", "--ray-retries", "--ray-timeout", "--ray-root", "--quiet"]
        for s in ("ingest", "mosaic", "hints", "geofilter", "binning", "shards")},
 }
 

@@ -73,9 +73,20 @@ def test_ray_not_installed_says_how_to_install_it(tmp_path: Path, monkeypatch, c
     assert line.startswith("error: the ray executor needs Ray, an optional extra"), line
 
 
-def test_a_ray_address_needs_the_ray_executor(tmp_path: Path) -> None:
-    r = invoke("curate", "--ray-address", "127.0.0.1:6379", "--source", tmp_path / "nope")
-    assert one_error_line(r) == "error: --ray-address needs --executor ray"
+@pytest.mark.parametrize("option", [["--ray-address", "127.0.0.1:6379"], ["--ray-root", "."]], ids=lambda o: o[0])
+def test_ray_options_need_the_ray_executor(tmp_path: Path, option: list[str]) -> None:
+    r = invoke("curate", *option, "--source", tmp_path / "nope")
+    assert one_error_line(r) == f"error: {option[0]} needs --executor ray"
+
+
+@pytest.mark.ray
+def test_a_ray_root_must_be_a_folder_holding_the_run(source, tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    r = invoke("curate", "--executor", "ray", "--ray-root", tmp_path / "nope", "--source", source["src"])
+    assert one_error_line(r) == f"error: --ray-root {tmp_path / 'nope'} is not a folder"
+    (tmp_path / "root").mkdir()
+    r = invoke(*curate_args(source, tmp_path / "root" / "out", "--executor", "ray", "--ray-root", str(tmp_path / "root")))
+    assert one_error_line(r) == f"error: the source {source['src']} is not under --ray-root {tmp_path / 'root'}"
 
 
 @pytest.mark.ray
@@ -164,6 +175,16 @@ def test_curate_on_ray_writes_what_the_local_executor_writes(source, local_run, 
     assert r.exit_code == 0, r.output
     assert r.stderr.splitlines()[0].endswith("(preset paper, the Ray this process joined: 2 CPUs, at most 2 tasks in flight)")
     assert outputs(out) == local_run
+
+
+@pytest.mark.ray
+def test_curate_with_a_ray_root_writes_what_the_local_executor_writes(source, local_run, ray_cluster) -> None:
+    base = ray_cluster.here / "cli"
+    shutil.copytree(source["src"], base / "flights")
+    moved = {**source, "src": base / "flights"}
+    r = invoke(*curate_args(moved, base / "out", "--executor", "ray", "--ray-root", str(ray_cluster.here)))
+    assert r.exit_code == 0, r.output
+    assert outputs(base / "out") == local_run
 
 
 @pytest.mark.ray

@@ -5,7 +5,8 @@ other processes). Importable by workers: a module of its own, not a test file.
 CONTROL/<task id>.hold      the task commits its upstream parts, writes CONTROL/<task id>.pid (its
                             worker's pid) and waits until the hold file is gone (the test kills it)
 CONTROL/<task id>.fail      holds N: the next N attempts raise OSError
-CONTROL/<task id>.attempts  one line per attempt at the task
+CONTROL/<task id>.attempts  one line per attempt at the task: its worker's pid and the run folder
+                            as the worker saw it
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ class GatedMosaic(MosaicStage):
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         control = control_dir(ctx)
         with open(control / f"{task.id}.attempts", "a") as f:
-            f.write(f"{os.getpid()}\n")
+            f.write(f"{os.getpid()}\t{ctx.out_dir}\n")
         hold = control / f"{task.id}.hold"
         if hold.exists():
             parts.wait_for_commits()  # the ingest part is on disk before the worker can be killed

@@ -9,6 +9,7 @@ failed on demand through files; the reference local run uses it too, so fingerpr
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import threading
 import time
@@ -64,8 +65,13 @@ def control(out: Path) -> Path:
 
 def attempts(out: Path) -> list[int]:
     """The pids of the workers that attempted the victim's mosaic, in order."""
+    return [pid for pid, _ in attempt_lines(out)]
+
+
+def attempt_lines(out: Path) -> list[tuple[int, str]]:
     path = control(out) / f"{VICTIM_ID}.attempts"
-    return [int(line) for line in path.read_text().split()] if path.exists() else []
+    lines = path.read_text().splitlines() if path.exists() else []
+    return [(int(pid), seen) for pid, seen in (ln.split("\t") for ln in lines)]
 
 
 def kill_when_held(out: Path) -> threading.Thread:
@@ -170,3 +176,16 @@ def test_a_task_failing_every_attempt_is_named_and_the_others_work_is_kept(refer
         report = curate(src, out, ex)
     assert [r.tasks_run for r in report.stages] == [0, 1, 1, 1, 1, 5]
     assert tree(out) == expected
+
+
+def test_workers_mounting_the_shared_folder_elsewhere_find_the_run_under_their_root(reference, ray_cluster) -> None:
+    """The driver's paths lie under its mount point (`root`); the workers' node exports another one."""
+    src, expected = reference
+    base = ray_cluster.here / "rooted"
+    shutil.copytree(src, base / "src")  # the same source elsewhere: the same bytes (test_determinism)
+    out = base / "run" / "out"
+    with RayExecutor(workers=2, root=str(ray_cluster.here)) as ex:
+        curate(base / "src", out, ex)
+    assert tree(out) == expected
+    assert [seen for _, seen in attempt_lines(out)] == [str(ray_cluster.workers / "rooted" / "run" / "out")]
+
