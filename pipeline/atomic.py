@@ -1,7 +1,8 @@
 """The one atomic writer: a file appears under its final name complete, or not at all.
 
 Temporary names start with '.' and end with '.tmp', so a reader (or a resumed run) never mistakes
-a half-written file for a finished one; a SIGKILL leaves only a stray temporary file behind, which
+a half-written file for a finished one; they name the host and the process, so two writers of the
+same file (a task re-run by a cluster while its first attempt still writes) never share one; a SIGKILL leaves only a stray temporary file behind, which
 `remove_stale_temps` clears. `durable=True` also fsyncs before the rename, so the rename cannot
 reach the disk before the data (power loss); files that can be rebuilt cheaply skip it.
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -18,10 +20,11 @@ if TYPE_CHECKING:  # polars is not imported here: the layout writer uses this mo
     import polars as pl
 
 TEMP_SUFFIX = ".tmp"
+_HOST = socket.gethostname()
 
 
 def temp_path(path: Path) -> Path:
-    return path.with_name(f".{path.name}.{os.getpid()}{TEMP_SUFFIX}")
+    return path.with_name(f".{path.name}.{_HOST}.{os.getpid()}{TEMP_SUFFIX}")
 
 
 def write_atomic(path: Path, writer: Callable[[Path], None], *, durable: bool = True) -> None:

@@ -110,8 +110,9 @@ def check_executor(name: str, address: str | None = None) -> None:
     if name == "ray":
         try:
             import ray  # noqa: F401 - only asks whether the extra is installed
-        except ImportError as e:
-            raise ExecutorError(f"the ray executor needs Ray, an optional extra ({e}): {RAY_INSTALL}") from None
+        except ImportError as e:  # Ray itself, or a package Ray needs
+            why = "" if e.name == "ray" else f" ({e})"
+            raise ExecutorError(f"the ray executor needs Ray, an optional extra{why}: {RAY_INSTALL}") from None
         if address is not None:
             from pipeline.ray_executor import parse_address
 

@@ -158,7 +158,8 @@ def _join(address: str, timeout_s: float) -> None:
         try:
             socket.create_connection(hostport, timeout=max(timeout_s, 0.1)).close()
         except OSError as e:
-            raise ExecutorError(f"no Ray cluster at {address}: {e.strerror or e} (waited at most {timeout_s:g} s)") from None
+            why = f"no answer within {timeout_s:g} s" if isinstance(e, TimeoutError) else e.strerror or str(e)
+            raise ExecutorError(f"no Ray cluster at {address}: {why}") from None
     outcome: list[BaseException | None] = []
 
     def connect() -> None:

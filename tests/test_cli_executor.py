@@ -69,8 +69,7 @@ def test_an_unknown_executor_fails_first(tmp_path: Path, command: list[str]) -> 
 def test_ray_not_installed_says_how_to_install_it(tmp_path: Path, monkeypatch, command: list[str]) -> None:
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` fails as it does without the extra
     r = invoke(*command, "--executor", "ray", "--source", tmp_path / "nope", "--out", tmp_path / "out")
-    line = one_error_line(r, "pip install 'aerialvla-data[ray]'")
-    assert line.startswith("error: the ray executor needs Ray, an optional extra"), line
+    assert one_error_line(r) == "error: the ray executor needs Ray, an optional extra: pip install 'aerialvla-data[ray]'"
 
 
 @pytest.mark.parametrize("option", [["--ray-address", "127.0.0.1:6379"], ["--ray-root", "."]], ids=lambda o: o[0])
@@ -125,7 +124,7 @@ def test_nothing_listening_at_the_ray_address_fails_at_once(source, tmp_path: Pa
     pytest.importorskip("ray")
     port = _free_port()
     done, took = _curate_subprocess(source, tmp_path / "out", "--executor", "ray", "--ray-address", f"127.0.0.1:{port}")
-    assert _one_line(done) == (f"error: no Ray cluster at 127.0.0.1:{port}: Connection refused (waited at most 30 s)")
+    assert _one_line(done) == f"error: no Ray cluster at 127.0.0.1:{port}: Connection refused"
     assert took < 20  # interpreter start-up and imports; the refusal itself is immediate
 
 

@@ -16,11 +16,13 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import run_config, run_header
+from factory import test_config as small_views_config
 from gated_stages import control_dir, gated_stages
 from ray_cluster import ray_cluster  # noqa: F401 - the session's Ray
 from test_determinism import CONFIG, dataset
 
+from aerialvla.config import resolve
+from aerialvla.run_manifest import header
 from pipeline import parts
 from pipeline.executors import InlineExecutor
 from pipeline.hashing import task_id
@@ -39,10 +41,13 @@ CHAIN = "ingest..binning"
 
 
 def curate(src: Path, out: Path, executor) -> RunReport:
-    cfg = run_config(CONFIG)
-    control_dir(RunContext(out, src, cfg)).mkdir(parents=True, exist_ok=True)
-    return run_pipeline(gated_stages(), RunContext(out, src, cfg), executor=executor, progress=False,
-                        header=run_header(src, cfg))
+    """Every stage on `src` into `out`, with the manifest header the CLI writes (the source named by its folder)."""
+    cfg = resolve(small_views_config(**CONFIG)) | {"name": "test"}
+    ctx = RunContext(out, src, cfg)
+    control_dir(ctx).mkdir(parents=True, exist_ok=True)
+    hdr = header(name="test", source=src.name, license=cfg["dataset"]["license"], splits=None, spawn_areas=None,
+                 config=cfg)
+    return run_pipeline(gated_stages(), ctx, executor=executor, progress=False, header=hdr)
 
 
 def tree(out: Path) -> dict[str, bytes]:
