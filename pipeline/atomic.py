@@ -2,9 +2,10 @@
 
 Temporary names start with '.' and end with '.tmp', so a reader (or a resumed run) never mistakes
 a half-written file for a finished one; they name the host and the process, so two writers of the
-same file (a task re-run by a cluster while its first attempt still writes) never share one; a SIGKILL leaves only a stray temporary file behind, which
-`remove_stale_temps` clears. `durable=True` also fsyncs before the rename, so the rename cannot
-reach the disk before the data (power loss); files that can be rebuilt cheaply skip it.
+same file (a task re-run by a cluster while its first attempt still writes) never share one. A
+SIGKILL leaves only a stray temporary file behind, which `remove_stale_temps` clears.
+`durable=True` also fsyncs before the rename, so the rename cannot reach the disk before the data
+(power loss); files that can be rebuilt cheaply skip it.
 """
 
 from __future__ import annotations

@@ -174,8 +174,7 @@ def _results(executor: Executor, fn: Callable[..., Any], jobs: list[tuple[Any, .
             listed = "; ".join(f"{name}: {cause}" for name, cause in failed[:3])
             more = f"; and {len(failed) - 3} more" if len(failed) > 3 else ""
             what = f"{len(failed)} tasks failed on all {e.attempts} attempt(s): {listed}{more}"
-        raise TaskFailedError(f"{what}; the other tasks' work is kept, "
-                              "rerun to resume") from None
+        raise TaskFailedError(f"{what}; the other tasks' work is kept, rerun to resume") from None
 
 
 def _bar(total: int, desc: str, progress: bool) -> tqdm:
