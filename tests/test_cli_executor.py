@@ -187,6 +187,23 @@ def test_curate_with_a_ray_root_writes_what_the_local_executor_writes(source, lo
 
 
 @pytest.mark.ray
+def test_tasks_failing_every_attempt_exit_2_in_one_line(source, tmp_path: Path, ray_cluster) -> None:
+    """Workers told to find the run under their node's root, where it is not: every chain fails."""
+    root = tmp_path / "root"
+    shutil.copytree(source["src"], root / "flights")
+    moved = {**source, "src": root / "flights"}
+    r = invoke(*curate_args(moved, root / "unseen", "--executor", "ray", "--ray-root", str(root), "--ray-retries", "0"))
+    assert r.exit_code == 2 and "Traceback" not in r.output, r.output
+    header, line = r.stderr.splitlines()  # the run's first line, then the failure in one
+    assert header.startswith("curating flights -> "), header
+    unseen = ray_cluster.workers / "unseen"
+    assert line.startswith("error: 4 tasks failed on all 1 attempt(s): ingest..binning MapA/ahead ("), line
+    assert f"WorkerMismatchError: the run folder {unseen} is not visible on {socket.gethostname()}: " in line
+    assert line.endswith("; and 1 more; the other tasks' work is kept, rerun to resume"), line
+    assert not (root / "unseen" / "manifest.json").exists()
+
+
+@pytest.mark.ray
 def test_stage_on_ray_writes_what_the_local_executor_writes(source, tmp_path: Path, ray_cluster) -> None:
     written = {}
     for name, extra in (("local", ["--workers", "1"]), ("ray", ["--executor", "ray"])):
