@@ -1,6 +1,7 @@
 """`curate` and `stage` with --executor: the same bytes on Ray as on the local executor, and every
 executor failure in one `error:` line with exit 2: an unknown executor, Ray not installed, a
-cluster that does not answer (nothing listening, or something that is no Ray).
+malformed address, a cluster that does not answer (nothing listening, or something that is no Ray),
+a --ray-root that does not hold the run, tasks failing every attempt.
 
 In-process runs join the session's Ray (tests/ray_cluster.py); runs that must start or join a Ray of
 their own go through the installed command in a subprocess."""
