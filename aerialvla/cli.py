@@ -1,4 +1,4 @@
-"""`aerialvla-data`: curate, inspect, validate, visualise; simulate and serve the embedded world.
+"""`aerialvla-data`: curate, inspect, validate, visualise; simulate and serve the embedded world; train.
 
 Expected failures (bad input, bad config, an incomplete run) print one line and exit 2; they
 never show a traceback.
@@ -262,6 +262,112 @@ def simulate(
     except (AerialVLAError, KeyError, ValueError) as e:
         fail(str(e))
     typer.echo(report.summary())
+
+
+DEFAULT_TRAIN_DATA = Path("data/benchmark/train")
+DEFAULT_TRAIN_RUN = Path("runs/benchmark-train")
+DEFAULT_TRAIN_OUT = Path("runs/train")
+# The seen map styles (the park is the unseen-map test split); indices per map, of which the
+# train split is 6 in every 8 (the others are the test indices the evaluation set records).
+TRAIN_MAPS = ("CityBlocks", "LowTown")
+TRAIN_EPISODES_PER_MAP = 96
+
+
+def _benchmark_training_run(workers: int, progress: bool) -> Path:
+    """`make train`'s data: the benchmark profile's training episodes, recorded once into
+    data/benchmark/train/ (TRAIN_SEED, train split only), curated with the default preset into
+    runs/benchmark-train/ (completed stages are skipped)."""
+    from aerialvla.sim.simulate import BENCHMARK_PROFILE, TRAIN_SEED
+    from aerialvla.sim.simulate import simulate as run_simulation
+    from pipeline.run import run_pipeline
+    from stages import STAGES
+
+    report = run_simulation(DEFAULT_TRAIN_DATA, TRAIN_MAPS, TRAIN_EPISODES_PER_MAP, TRAIN_SEED, workers, progress,
+                            profile=BENCHMARK_PROFILE, splits=("train",))
+    if report.missing:
+        raise AerialVLAError(f"the training recording lacks {len(report.missing)} episode(s): {report.summary()}")
+    ctx, header = _context(DEFAULT_TRAIN_DATA, DEFAULT_TRAIN_RUN, None, None, None, None, progress)
+    typer.echo(f"curating {DEFAULT_TRAIN_DATA} -> {DEFAULT_TRAIN_RUN} (preset {ctx.config['preset']})", err=True)
+    run_pipeline(STAGES, ctx, workers=workers, progress=progress, header=header, on_stage=_print_stage)
+    _write_cards(ctx.out_dir, DEFAULT_CARDS / DEFAULT_TRAIN_RUN.name)
+    return DEFAULT_TRAIN_RUN
+
+
+@app.command()
+def train(
+    run: Annotated[Optional[list[Path]], typer.Option("--run", help="A curated run folder (repeat the option for "
+                   "several). Default: the embedded benchmark's training set, recorded and curated on first use.")] = None,
+    out: Annotated[Path, typer.Option("--out", help="Where the run goes: checkpoint/, training card, metrics, "
+                                      "resumable state.")] = DEFAULT_TRAIN_OUT,
+    model: Annotated[str, typer.Option("--model", help="compact: the small Llava trained from the shards "
+                                       "(give --base DIR instead for LoRA on a local Llava checkpoint).")] = "compact",
+    base: Annotated[Optional[Path], typer.Option("--base", help="A local Llava-family checkpoint folder: LoRA r 64 on its "
+                                                 "language model, the projector trained, the paper's recipe.")] = None,
+    config: Annotated[Optional[Path], typer.Option("--config", help="TOML or JSON overriding the training config "
+                                                   "(see README).")] = None,
+    epochs: Annotated[Optional[float], typer.Option("--epochs", min=0.0, help="Epochs (fractions allowed).")] = None,
+    minutes: Annotated[Optional[float], typer.Option("--minutes", min=0.0, help="Instead of --epochs: a training-loop "
+                                                     "time budget, turned into a step count once (recorded, so a "
+                                                     "resume runs the same steps).")] = None,
+    batch_size: Annotated[Optional[int], typer.Option("--batch-size", min=1, help="Samples per optimizer step.")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Seeds the initialisation, the split and the order.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the unfinished run in --out (same config and "
+                                         "data), or start one if there is none.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Discard whatever --out holds and start over.")] = False,
+    workers: WorkersOpt = 2,
+    quiet: QuietOpt = False,
+) -> None:
+    """Train a vision-language-action model on curated shards; write its checkpoint and training card.
+
+    The loss covers the action text, LAND and end-of-sequence; validation holds out whole
+    trajectories. A finished run in --out is reported, not retrained; an interrupted one continues
+    with --resume and ends with the same weights as an uninterrupted one."""
+    from aerialvla.actions import AXES
+    from aerialvla.vla.config import load_config_file, resolve
+    from aerialvla.vla.training import train as run_training
+
+    if model != "compact":
+        fail(f"--model must be 'compact' (give --base DIR for a LoRA run), got {model!r}")
+    if epochs is not None and minutes is not None:
+        fail("give --epochs or --minutes, not both")
+    try:
+        overrides = load_config_file(config) if config else {}
+        if base is not None:
+            overrides["base"] = str(base)
+        for key, value in (("epochs", epochs), ("minutes", minutes), ("seed", seed)):
+            if value is not None:
+                overrides[key] = value
+        if epochs is not None:
+            overrides["minutes"] = None
+        if batch_size is not None:
+            overrides["batch_size"] = batch_size
+            if "micro_batch_size" not in overrides:
+                micro = resolve({}, base=bool(overrides.get("base"))).micro_batch_size
+                overrides["micro_batch_size"] = micro if batch_size % micro == 0 else batch_size
+        overrides["workers"] = workers
+        cfg = resolve(overrides, base=bool(overrides.get("base")))
+        runs = run or [_benchmark_training_run(workers, not quiet)]
+        report = run_training(cfg, runs, out, resume=resume, force=force, progress=not quiet,
+                              log=lambda m: typer.echo(m, err=True))
+    except AerialVLAError as e:
+        fail(str(e))
+    if report.up_to_date:
+        typer.echo(f"{out} already holds this finished run ({report.steps} steps): checkpoint {out / 'checkpoint'} "
+                   "(--force retrains)", err=True)
+    else:
+        rate = f", {report.samples_per_s:.1f} samples/s" if report.samples_per_s else ""
+        typer.echo(f"trained {report.steps} steps in {report.wall_s:.0f} s{rate}; checkpoint {out / 'checkpoint'}, "
+                   f"card {out / 'README.md'}", err=True)
+    for name, group in report.validation.items():
+        a = group["axes"]
+        h = group["hint"]["lateral_expert_turning"]
+        typer.echo(f"{name}: " + ", ".join(f"{k} exact {a[k]['exact']:.3f} (majority {a[k]['majority_exact']:.3f})" for k in AXES)
+                   + f"; LAND P/R {_opt(group['land']['precision'])}/{_opt(group['land']['recall'])}; mirrored hint flips "
+                   f"{_opt(h['mirror_flips'])} of {h['frames']} expert-turning lateral frames")
+
+
+def _opt(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
 
 
 @sim_app.command("serve")

@@ -77,7 +77,10 @@ def _check_shard(run: Path, rec: dict[str, Any]) -> list[str]:
            for c in summary["channels"] if c["message_count"] != rec["rows"]]
     twin = run / rec["path"].replace("shards/mcap/", "shards/parquet/", 1).replace(".mcap", ".parquet")
     if twin.is_file():
-        table = pq.read_table(twin, columns=["traj_id", "frame"])
+        try:
+            table = pq.read_table(twin, columns=["traj_id", "frame"])
+        except Exception:  # a damaged twin: its own manifest record reports it
+            return out
         if frames != list(zip(table.column("traj_id").to_pylist(), table.column("frame").to_pylist())):
             out.append(f"{rec['path']}: frames differ from its Parquet twin {twin.relative_to(run)}")
     return out

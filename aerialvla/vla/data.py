@@ -1,0 +1,337 @@
+"""The training data: curated Parquet shards in, batches out.
+
+- `open_runs`: the runs must be completed curations that pass `validate` and share one action
+  preset; every row's labels are read (not its image) and every action text must be exactly
+  the form the action codec writes. Row ids are positions in (run, shard path, row) order.
+- `split_rows`: validation holds out whole trajectories: a seeded fraction of the training
+  split's trajectories (chosen by a hash of the seed and the trajectory id, so adding a
+  trajectory never moves another), plus every row of the shards' test splits.
+- `epoch_plan`: the order rows are seen in one epoch: row groups in a seeded order, each row
+  repeated per the oversampling rule, through a seeded shuffle buffer. The plan is computed from
+  the labels alone, before any image is read, so it does not depend on the worker count, and a
+  resumed run recomputes the very same plan.
+- `ImageBatches` + `image_loader`: worker processes read the plan's rows by Parquet row group
+  (kept in a small cache), decode the mosaic JPEG with the curation's decoder and apply the
+  vision processor's resize and normalisation; batches come back in plan order.
+- `collate`: token ids right-padded, the loss on the action text, LAND and end-of-sequence only.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import polars as pl
+import pyarrow.parquet as pq
+import torch
+
+from aerialvla.actions import action_text, parse_action_text
+from aerialvla.errors import AerialVLAError
+from aerialvla.mosaic import decode_jpeg_rgb
+from aerialvla.shard_schema import METADATA_KEY
+from aerialvla.vla.tokenizer import Example
+from pipeline.hashing import sha256_file
+
+LABEL_COLUMNS = ("traj_id", "split", "frame", "hint", "description", "prompt", "action_text", "bin_dx", "bin_dz",
+                 "bin_dpsi", "land")
+TURN_MIN_BINS = 2  # |dpsi bin - 49| <= 1 is no turn: 48 is the truncating quantizer meeting heading noise
+NO_TURN_BIN = 49
+VAL_SPLIT = "val"  # the held-out training trajectories
+
+
+class DatasetError(AerialVLAError, ValueError):
+    """A run folder cannot be trained on: not a completed curation, fails validation, mixed presets,
+    or rows whose action text is not of the codec's form."""
+
+
+@dataclass(frozen=True)
+class ShardFile:
+    path: Path
+    first_row: int  # row id of its first row
+    row_group_rows: tuple[int, ...]
+
+
+@dataclass
+class ShardIndex:
+    """Every row's labels and where its image lives."""
+
+    runs: tuple[str, ...]  # as given
+    manifests: dict[str, str]  # run as given -> sha256 of its manifest.json
+    preset: str
+    files: list[ShardFile]
+    labels: pl.DataFrame  # LABEL_COLUMNS + row, file, row_group, group_row
+
+    @property
+    def dataset_hash(self) -> str:
+        return hashlib.sha256(json.dumps(sorted(self.manifests.values())).encode()).hexdigest()
+
+
+def open_runs(runs: Sequence[Path]) -> ShardIndex:
+    """Check and index the curated runs (see the module docstring)."""
+    from aerialvla.validate import validate_run
+
+    if not runs:
+        raise DatasetError("no run folder given")
+    files: list[ShardFile] = []
+    frames: list[pl.DataFrame] = []
+    manifests: dict[str, str] = {}
+    presets: dict[str, str] = {}  # shard -> the action preset its metadata records
+    owner: dict[str, str] = {}  # trajectory -> the run holding it
+    next_row = 0
+    for run in runs:
+        run = Path(run)
+        if not run.is_dir():
+            raise DatasetError(f"run folder {run} does not exist")
+        problems, _ = validate_run(run)
+        if problems:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise DatasetError(f"{run} is not a usable curated run: {problems[0]}{more}")
+        manifest = json.loads((run / "manifest.json").read_text())
+        manifests[str(run)] = sha256_file(run / "manifest.json")
+        shards = sorted(r["path"] for r in manifest["shards"] if r["format"] == "parquet")
+        if not shards:
+            raise DatasetError(f"{run} holds no Parquet shard (no frame was kept)")
+        for rel in shards:
+            path = run / rel
+            pf = pq.ParquetFile(path)
+            presets[str(path)] = json.loads(pf.schema_arrow.metadata[METADATA_KEY])["preset"]
+            sizes = tuple(pf.metadata.row_group(g).num_rows for g in range(pf.metadata.num_row_groups))
+            table = pl.from_arrow(pf.read(columns=list(LABEL_COLUMNS)))
+            n = table.height
+            fid = len(files)
+            files.append(ShardFile(path, next_row, sizes))
+            group = np.repeat(np.arange(len(sizes)), sizes)
+            group_row = np.concatenate([np.arange(s) for s in sizes]) if sizes else np.zeros(0, np.int64)
+            frames.append(table.with_columns(
+                row=pl.Series(np.arange(next_row, next_row + n, dtype=np.int64)), file=pl.lit(fid, pl.Int32),
+                row_group=pl.Series(group.astype(np.int32)), group_row=pl.Series(group_row.astype(np.int32))))
+            _check_action_texts(table, path)
+            next_row += n
+        for traj in sorted(set(pl.concat(frames[-len(shards):]).get_column("traj_id").to_list())):
+            if owner.setdefault(traj, str(run)) != str(run):
+                raise DatasetError(f"trajectory {traj} is in two runs: {owner[traj]} and {run}")
+    if len(set(presets.values())) > 1:
+        raise DatasetError(f"the shards were curated with different action presets: {sorted(set(presets.values()))}")
+    labels = pl.concat(frames, how="vertical")
+    return ShardIndex(tuple(str(r) for r in runs), manifests, next(iter(presets.values())), files, labels)
+
+
+def _check_action_texts(table: pl.DataFrame, path: Path) -> None:
+    texts = table.get_column("action_text")
+    for i, text in enumerate(texts.to_list()):
+        bins, land = parse_action_text(text or "")
+        if bins is None or action_text(bins, land) != text:
+            raise DatasetError(f"{path}: row {i} has action text {text!r}, not of the form 'NN NN NN' or 'NN NN NN LAND'")
+
+
+def turning(bin_dpsi: np.ndarray) -> np.ndarray:
+    return np.abs(np.asarray(bin_dpsi, dtype=np.int64) - NO_TURN_BIN) >= TURN_MIN_BINS
+
+
+def held_out_trajectories(traj_ids: Sequence[str], fraction: float, seed: int) -> set[str]:
+    """ceil(fraction x n) trajectories, those first in the order of sha256(seed, id)."""
+    ids = sorted(set(traj_ids))
+    if fraction <= 0 or not ids:
+        return set()
+    n = min(len(ids) - 1, math.ceil(fraction * len(ids)))
+    ranked = sorted(ids, key=lambda t: hashlib.sha256(f"aerialvla-val/{seed}/{t}".encode()).hexdigest())
+    return set(ranked[:n])
+
+
+def split_rows(labels: pl.DataFrame, fraction: float, seed: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """(training row ids, {validation group: row ids}); groups: "val" and each test split present."""
+    train = labels.filter(pl.col("split") == "train")
+    held = held_out_trajectories(train.get_column("traj_id").to_list(), fraction, seed)
+    in_held = pl.col("traj_id").is_in(sorted(held))
+    groups: dict[str, np.ndarray] = {}
+    if held:
+        groups[VAL_SPLIT] = train.filter(in_held).get_column("row").to_numpy()
+    for split in sorted(set(labels.get_column("split").to_list()) - {"train"}):
+        groups[split] = labels.filter(pl.col("split") == split).get_column("row").to_numpy()
+    return train.filter(~in_held).get_column("row").to_numpy(), groups
+
+
+def repeats(labels: pl.DataFrame, rows: np.ndarray, repeat_turn: int, repeat_land: int) -> np.ndarray:
+    """How often each of `rows` appears per epoch: turning frames repeat_turn times, LAND frames
+    repeat_land times (the larger when both), others once."""
+    sub = labels[rows.tolist()] if len(rows) else labels.clear()
+    r = np.ones(len(rows), dtype=np.int64)
+    r = np.where(turning(sub.get_column("bin_dpsi").to_numpy()), np.maximum(r, repeat_turn), r)
+    return np.where(sub.get_column("land").to_numpy(), np.maximum(r, repeat_land), r)
+
+
+def epoch_plan(labels: pl.DataFrame, rows: np.ndarray, counts: np.ndarray, *, seed: int, epoch: int,
+               buffer: int) -> np.ndarray:
+    """Row ids in the order of one epoch (see the module docstring)."""
+    rng = np.random.default_rng([seed, epoch, 0x7A1])
+    sub = labels[rows.tolist()].select("row", "file", "row_group").with_columns(count=pl.Series(counts))
+    groups = sub.group_by(["file", "row_group"], maintain_order=True).agg(pl.col("row"), pl.col("count"))
+    order = rng.permutation(groups.height)
+    stream = np.concatenate([np.repeat(np.asarray(groups["row"][int(g)].to_list(), dtype=np.int64),
+                                       np.asarray(groups["count"][int(g)].to_list(), dtype=np.int64))
+                             for g in order]) if groups.height else np.zeros(0, np.int64)
+    out = np.empty_like(stream)
+    held = list(stream[:buffer])
+    k = 0
+    for item in stream[buffer:]:
+        j = int(rng.integers(len(held)))
+        out[k] = held[j]
+        held[j] = item
+        k += 1
+    rest = np.asarray(held, dtype=np.int64)
+    out[k:] = rest[rng.permutation(len(rest))]
+    return out
+
+
+# ------------------------------------------------------------------ images
+
+
+@dataclass(frozen=True)
+class ImagePreprocessor:
+    """The vision processor's resize and normalisation, vectorised: a square mosaic is resized to
+    `size` x `size` (bicubic) unless it has that size, scaled to [0, 1], then (x - mean) / std."""
+
+    size: int
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+
+    def resize(self, rgb: np.ndarray) -> np.ndarray:
+        if rgb.shape[0] == self.size and rgb.shape[1] == self.size:
+            return rgb
+        return cv2.resize(rgb, (self.size, self.size), interpolation=cv2.INTER_CUBIC)
+
+    def normalize(self, batch: np.ndarray) -> torch.Tensor:
+        """(B, H, W, 3) uint8 RGB -> (B, 3, H, W) float32."""
+        x = torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2).to(torch.float32).div_(255.0)
+        mean = torch.tensor(self.mean, dtype=torch.float32).view(1, 3, 1, 1)
+        std = torch.tensor(self.std, dtype=torch.float32).view(1, 3, 1, 1)
+        return x.sub_(mean).div_(std)
+
+    def __call__(self, jpegs: Sequence[bytes]) -> torch.Tensor:
+        return self.normalize(np.stack([self.resize(decode_jpeg_rgb(j)) for j in jpegs]))
+
+    def to_hf(self) -> dict[str, Any]:
+        """preprocessor_config.json in the form transformers' Siglip image processor reads."""
+        return {"image_processor_type": "SiglipImageProcessor", "do_resize": True,
+                "size": {"height": self.size, "width": self.size}, "resample": 3, "do_rescale": True,
+                "rescale_factor": 1 / 255, "do_normalize": True, "image_mean": list(self.mean),
+                "image_std": list(self.std), "do_convert_rgb": True}
+
+    @classmethod
+    def from_hf(cls, d: dict[str, Any]) -> ImagePreprocessor:
+        """From a Siglip-style (size height x width) or CLIP-style (shortest edge, then a centre
+        crop) processor config; on a square mosaic both come down to one square resize."""
+        size = d.get("crop_size") if d.get("do_center_crop") else d.get("size")
+        if isinstance(size, dict):
+            side = size.get("height", size.get("shortest_edge"))
+            if "width" in size and size["width"] != side:
+                raise ValueError(f"non-square processor size {size}")
+        else:
+            side = size
+        if not isinstance(side, int):
+            raise ValueError(f"processor config has no usable size ({d.get('size')!r})")
+        mean = tuple(float(v) for v in d.get("image_mean", (0.0, 0.0, 0.0)))
+        std = tuple(float(v) for v in d.get("image_std", (1.0, 1.0, 1.0)))
+        if not d.get("do_normalize", True):
+            mean, std = (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)
+        return cls(side, mean, std)  # type: ignore[arg-type]
+
+
+class RowReader:
+    """Images of rows by id, one Parquet row group at a time, the last few groups cached."""
+
+    def __init__(self, files: Sequence[ShardFile], cache_groups: int = 8) -> None:
+        self.files = list(files)
+        self.starts = np.array([f.first_row for f in self.files], dtype=np.int64)
+        self.cache_groups = cache_groups
+        self._groups: OrderedDict[tuple[int, int], list[bytes]] = OrderedDict()
+        self._handles: dict[int, pq.ParquetFile] = {}
+
+    def locate(self, row: int) -> tuple[int, int, int]:
+        fid = int(np.searchsorted(self.starts, row, side="right") - 1)
+        local = row - self.files[fid].first_row
+        ends = np.cumsum(self.files[fid].row_group_rows)
+        g = int(np.searchsorted(ends, local, side="right"))
+        return fid, g, int(local - (ends[g - 1] if g else 0))
+
+    def _group(self, fid: int, g: int) -> list[bytes]:
+        key = (fid, g)
+        if key in self._groups:
+            self._groups.move_to_end(key)
+            return self._groups[key]
+        if fid not in self._handles:
+            self._handles[fid] = pq.ParquetFile(self.files[fid].path)
+        images = self._handles[fid].read_row_group(g, columns=["image"]).column("image").to_pylist()
+        self._groups[key] = images
+        if len(self._groups) > self.cache_groups:
+            self._groups.popitem(last=False)
+        return images
+
+    def images(self, rows: Sequence[int]) -> list[bytes]:
+        out = []
+        for r in rows:
+            fid, g, i = self.locate(int(r))
+            out.append(self._group(fid, g)[i])
+        return out
+
+
+class ImageBatches(torch.utils.data.Dataset):
+    """Batch b of `plan` (rows plan[b*B:(b+1)*B]) as {"rows", "pixel_values"}."""
+
+    def __init__(self, files: Sequence[ShardFile], plan: np.ndarray, batch_size: int,
+                 preprocess: ImagePreprocessor) -> None:
+        self.files, self.plan, self.batch_size, self.preprocess = list(files), np.asarray(plan), batch_size, preprocess
+        self._reader: RowReader | None = None
+
+    def __len__(self) -> int:
+        return math.ceil(len(self.plan) / self.batch_size)
+
+    def __getitem__(self, b: int) -> dict[str, torch.Tensor]:
+        if self._reader is None:  # opened in the worker process, never pickled
+            self._reader = RowReader(self.files)
+        rows = self.plan[b * self.batch_size:(b + 1) * self.batch_size]
+        return {"rows": torch.from_numpy(rows.copy()), "pixel_values": self.preprocess(self._reader.images(rows))}
+
+
+def _worker_init(_: int) -> None:
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+
+
+def image_loader(dataset: ImageBatches, workers: int, *, start: int = 0) -> torch.utils.data.DataLoader:
+    """Batches `start`, `start` + 1, ... of `dataset` in order, decoded by `workers` processes."""
+    if start:
+        dataset = torch.utils.data.Subset(dataset, range(start, len(dataset)))  # type: ignore[assignment]
+    return torch.utils.data.DataLoader(dataset, batch_size=None, shuffle=False, num_workers=workers,
+                                       worker_init_fn=_worker_init if workers else None,
+                                       prefetch_factor=4 if workers else None,
+                                       multiprocessing_context="forkserver" if workers else None)
+
+
+# ------------------------------------------------------------------ text
+
+
+def collate(examples: Sequence[Example], pad_id: int, dpsi_weight: Sequence[float]) -> dict[str, torch.Tensor]:
+    """Right-padded ids and attention mask; `targets` holds the label id at every label position
+    (-100 elsewhere: prompt, image tokens, padding) and `weights` each label token's loss weight
+    (`dpsi_weight[i]` on example i's yaw digits, 1 on its other label tokens)."""
+    n = max(len(e.ids) for e in examples)
+    ids = torch.full((len(examples), n), pad_id, dtype=torch.long)
+    mask = torch.zeros((len(examples), n), dtype=torch.long)
+    targets = torch.full((len(examples), n), -100, dtype=torch.long)
+    weights = torch.zeros((len(examples), n), dtype=torch.float32)
+    for i, e in enumerate(examples):
+        L = len(e.ids)
+        ids[i, :L] = torch.from_numpy(e.ids)
+        mask[i, :L] = 1
+        targets[i, e.n_prompt:L] = torch.from_numpy(e.ids[e.n_prompt:])
+        weights[i, e.n_prompt:L] = torch.from_numpy(np.where(e.dpsi, dpsi_weight[i], 1.0).astype(np.float32))
+    return {"input_ids": ids, "attention_mask": mask, "targets": targets, "weights": weights}

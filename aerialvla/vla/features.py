@@ -1,0 +1,97 @@
+"""The frozen tower's features, computed once per dataset and reused every epoch.
+
+A frozen pretrained backbone gives the same features for a frame every epoch, and on two CPU
+cores it costs more than the rest of a training step, so every row's features are computed
+once and kept as float16 (the precision the tower itself rounds to, so cached and live features
+are the same numbers). Each worker process decodes its batches and runs the backbone on them
+with one thread: processes share two busy cores far better than threads of one process do.
+
+On disk: `FOLDER/meta.json` (what the cache was computed from: the backbone's weights hash, the
+preprocessing, the dataset) and `FOLDER/chunk-NNNNN.npy`, CHUNK rows each, written atomically:
+an interrupted extraction resumes at the first missing chunk, a changed dataset or tower starts
+over.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from torch import nn
+
+from aerialvla.vla.data import ImageBatches, ImagePreprocessor, ShardFile, ShardIndex, image_loader
+from aerialvla.vla.tower import EfficientNetLiteTower, backbone_features
+from pipeline.atomic import write_bytes_atomic, write_json_atomic
+
+CHUNK = 1024
+BATCH = 32  # CHUNK is a multiple: a chunk is whole batches
+
+
+def tower_hash(tower: EfficientNetLiteTower) -> str:
+    h = hashlib.sha256(json.dumps(tower.config.to_dict(), sort_keys=True, default=str).encode())
+    for name, t in sorted(tower.backbone.state_dict().items()):
+        h.update(name.encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+class FeatureBatches(ImageBatches):
+    """Batch b of `plan` as {"rows", "features"}: decoded and run through the backbone where it
+    is loaded (a worker process holds its own copy of the backbone)."""
+
+    def __init__(self, files: list[ShardFile], plan: np.ndarray, batch_size: int, preprocess: ImagePreprocessor,
+                 backbone: nn.Module, feature: str) -> None:
+        super().__init__(files, plan, batch_size, preprocess)
+        self.backbone, self.feature = backbone, feature
+
+    def __getitem__(self, b: int) -> dict[str, torch.Tensor]:
+        item = super().__getitem__(b)
+        return {"rows": item["rows"], "features": backbone_features(self.backbone, self.feature, item["pixel_values"])}
+
+
+def _save_npy(path: Path, array: np.ndarray) -> None:
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    write_bytes_atomic(path, buf.getvalue())
+
+
+def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess: ImagePreprocessor, folder: Path, *,
+                    workers: int, progress: bool) -> torch.Tensor:
+    """(rows, tokens, channels) float16 features of every row of `index`, by row id."""
+    n = index.labels.height
+    meta = {"tower": tower_hash(tower), "preprocess": preprocess.to_hf(), "dataset": index.dataset_hash, "rows": n,
+            "chunk": CHUNK}
+    folder = Path(folder)
+    meta_path = folder / "meta.json"
+    if not meta_path.is_file() or json.loads(meta_path.read_text()) != meta:
+        shutil.rmtree(folder, ignore_errors=True)
+        write_json_atomic(meta_path, meta)
+    chunks = [(c, folder / f"chunk-{c:05d}.npy") for c in range((n + CHUNK - 1) // CHUNK)]
+    todo = [(c, p) for c, p in chunks if not p.is_file()]
+    if todo:
+        rows = np.concatenate([np.arange(c * CHUNK, min(n, (c + 1) * CHUNK)) for c, _ in todo])
+        tower.eval()  # the backbone is always in eval mode; this also sets the rest
+        batches = image_loader(FeatureBatches(index.files, rows, BATCH, preprocess, tower.backbone, tower.config.feature),
+                               workers)
+        bar = tqdm(total=len(rows), desc="features", unit="frame", disable=not progress, file=sys.stderr)
+        pending: list[np.ndarray] = []
+        pending_rows = 0
+        k = 0
+        for batch in batches:
+            pending.append(batch["features"].numpy())
+            pending_rows += len(batch["rows"])
+            bar.update(len(batch["rows"]))
+            c, path = todo[k]
+            if pending_rows == min(n, (c + 1) * CHUNK) - c * CHUNK:
+                _save_npy(path, np.concatenate(pending))
+                pending, pending_rows, k = [], 0, k + 1
+        bar.close()
+    return torch.from_numpy(np.concatenate([np.load(p) for _, p in chunks]))

@@ -1,0 +1,480 @@
+"""The training loop: AdamW, warm-up then cosine, gradient clipping and accumulation, seeded,
+with exact resume.
+
+An output folder holds one training run:
+    OUT/run.json          what the run is (config, runs and their manifest hashes, step count) and
+                          whether it finished; a rerun or `--resume` is checked against it
+    OUT/metrics.jsonl     one line per logged step (loss, lr, samples/s), per epoch (validation
+                          loss) and the final validation figures
+    OUT/state-NNNNNNN/    the latest resumable state (trained weights, optimizer, schedule, RNG,
+                          step), pointed to by OUT/state.json; written whole, then pointed to
+    OUT/features/         the frozen tower's cached features (`aerialvla.vla.features`)
+    OUT/checkpoint/       the final checkpoint (`aerialvla.vla.checkpoint`)
+    OUT/README.md + OUT/plots/   the training card
+
+Exact resume: everything a step depends on is a function of (config, data, step): the epoch plan
+is recomputed from the seed, the weights, optimizer moments, schedule and RNG come back from the
+state. A run killed at any point (SIGKILL included) and resumed ends with the same weights as an
+uninterrupted one (same machine, same thread count).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from tqdm import tqdm
+
+from aerialvla import __version__
+from aerialvla.errors import AerialVLAError
+from aerialvla.vla.config import TrainConfig
+from aerialvla.vla.data import (
+    ImageBatches,
+    RowReader,
+    ShardIndex,
+    collate,
+    epoch_plan,
+    image_loader,
+    open_runs,
+    repeats,
+    split_rows,
+    turning,
+)
+from aerialvla.vla.tokenizer import Example, ExampleEncoder
+from pipeline.atomic import remove_stale_temps, write_bytes_atomic, write_json_atomic
+
+RUN_FILE = "run.json"
+STATE_POINTER = "state.json"
+VAL_BATCH = 64
+TIMING_STEPS = 4  # steps timed to turn --minutes into a step count
+
+
+class TrainingRunError(AerialVLAError, ValueError):
+    """The output folder holds another run, or `--resume` does not match the run there."""
+
+
+@dataclass
+class TrainReport:
+    out: Path
+    up_to_date: bool
+    steps: int = 0
+    resumed_from: int = 0
+    samples_per_s: float | None = None
+    validation: dict[str, Any] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+# ------------------------------------------------------------------ the run folder
+
+
+def _identity(cfg: TrainConfig, index: ShardIndex) -> dict[str, Any]:
+    return {"config": cfg.identity(), "dataset": index.dataset_hash}
+
+
+def _claim(out: Path, identity: dict[str, Any], *, resume: bool, force: bool) -> dict[str, Any] | None:
+    """The run record already in `out` to continue (None: start fresh). Refuses, unless `force`,
+    an out folder holding anything but this run."""
+    record_path = out / RUN_FILE
+    if force:
+        if out.exists():
+            shutil.rmtree(out)
+        return None
+    if not out.exists() or {p.name for p in out.iterdir()} <= {"features"}:
+        return None  # empty, or only a feature cache (it checks itself against the data)
+    if not record_path.is_file():
+        raise TrainingRunError(f"{out} holds files that are not a training run; choose another --out or pass --force")
+    record = json.loads(record_path.read_text())
+    if record.get("identity") != identity:
+        what = "config" if record.get("identity", {}).get("config") != identity["config"] else "dataset"
+        if resume:
+            raise TrainingRunError(f"--resume: the run in {out} was trained with a different {what}; "
+                                   "give the same config and runs, or --force to start over")
+        raise TrainingRunError(f"{out} holds another training run (different {what}); choose another --out or pass --force")
+    if record.get("complete"):
+        return record
+    if not resume:
+        raise TrainingRunError(f"{out} holds an unfinished run of this config; pass --resume to continue it "
+                               "or --force to start over")
+    return record
+
+
+# ------------------------------------------------------------------ schedule and state
+
+
+def lr_factor(step: int, total: int, warmup: float) -> float:
+    """Linear warm-up over the first `warmup` of the steps, then cosine to zero."""
+    w = max(1, round(warmup * total)) if warmup > 0 else 0
+    if step < w:
+        return (step + 1) / w
+    return 0.5 * (1.0 + math.cos(math.pi * (step - w) / max(1, total - w)))
+
+
+def _optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
+    params = [p for p in model.parameters() if p.requires_grad]
+    decay = [p for p in params if p.ndim >= 2]
+    flat = [p for p in params if p.ndim < 2]  # biases and norms: no weight decay
+    return torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay}, {"params": flat, "weight_decay": 0.0}],
+                             lr=cfg.lr, betas=(0.9, 0.999), eps=1e-8)
+
+
+def _trainable(model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {n: p.detach().contiguous() for n, p in model.named_parameters() if p.requires_grad}
+
+
+def save_state(out: Path, step: int, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+               scheduler: Any, extra: dict[str, Any]) -> None:
+    """The resumable state after `step` optimizer steps: a new folder, then the pointer, then the
+    old folder goes (a kill at any moment leaves the pointer on a complete state)."""
+    folder = out / f"state-{step:07d}"
+    tmp = out / f".state-{step:07d}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    save_file(_trainable(model), str(tmp / "trainable.safetensors"))
+    rng = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        rng["cuda"] = torch.cuda.get_rng_state_all()
+    torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng}, tmp / "optim.pt")
+    write_json_atomic(tmp / "progress.json", {"step": step, **extra})
+    shutil.rmtree(folder, ignore_errors=True)
+    tmp.rename(folder)
+    write_json_atomic(out / STATE_POINTER, {"state": folder.name, "step": step})
+    for old in out.glob("state-*"):
+        if old != folder:
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def load_state(out: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, scheduler: Any) -> dict[str, Any] | None:
+    pointer = out / STATE_POINTER
+    if not pointer.is_file():
+        return None
+    folder = out / json.loads(pointer.read_text())["state"]
+    weights = load_file(str(folder / "trainable.safetensors"))
+    params = dict(model.named_parameters())
+    with torch.no_grad():
+        for name, value in weights.items():
+            params[name].copy_(value)
+    saved = torch.load(folder / "optim.pt", weights_only=False)
+    optimizer.load_state_dict(saved["optimizer"])
+    scheduler.load_state_dict(saved["scheduler"])
+    torch.set_rng_state(saved["rng"]["torch"])
+    if "cuda" in saved["rng"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(saved["rng"]["cuda"])
+    return json.loads((folder / "progress.json").read_text())
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    """Drop lines a killed run logged after the state it resumes from."""
+    if not path.is_file():
+        return
+    keep = [line for line in path.read_text().splitlines() if line and json.loads(line).get("step", 0) <= step]
+    write_bytes_atomic(path, ("\n".join(keep) + "\n").encode() if keep else b"")
+
+
+# ------------------------------------------------------------------ the loop
+
+
+class Trainer:
+    """Everything one run needs: data, model, examples, images; `step()` runs one optimizer step."""
+
+    def __init__(self, cfg: TrainConfig, index: ShardIndex, out: Path, *, progress: bool) -> None:
+        from aerialvla.vla.model import base_model, compact_model, freeze_for_training
+        from aerialvla.vla.tokenizer import build_tokenizer
+
+        self.cfg, self.index, self.out, self.progress = cfg, index, out, progress
+        self.device = torch.device("cuda" if cfg.model == "base" and torch.cuda.is_available() else "cpu")
+        self.train_rows, self.val_groups = split_rows(index.labels, cfg.val_fraction, cfg.seed)
+        if not len(self.train_rows):
+            raise TrainingRunError("no training rows: the runs hold no 'train' split frames outside the held-out trajectories")
+        labels = index.labels
+        self.prompts = labels.get_column("prompt").to_list()
+        self.actions = labels.get_column("action_text").to_list()
+        self.is_turn = turning(labels.get_column("bin_dpsi").to_numpy())
+        if cfg.model == "compact":
+            tokenizer = build_tokenizer(labels[self.train_rows.tolist()].get_column("prompt").unique().sort().to_list())
+            model, preprocess = compact_model(cfg, tokenizer)
+            freeze_for_training(model, cfg)
+            self.kind = "compact"
+        else:
+            model, tokenizer, preprocess = base_model(Path(cfg.base), cfg, device=self.device)  # type: ignore[arg-type]
+            self.kind = "lora"
+        self.model, self.tokenizer, self.preprocess = model, tokenizer, preprocess
+        llava = model.get_base_model() if hasattr(model, "get_base_model") else model
+        self.encoder = ExampleEncoder(tokenizer, llava.config.image_token_id, llava.config.image_seq_length)
+        self._examples: dict[int, Example] = {}
+        self.counts = repeats(labels, self.train_rows, cfg.repeat_turn, cfg.repeat_land)
+        self.samples_per_epoch = int(self.counts.sum())
+        self.steps_per_epoch = self.samples_per_epoch // cfg.batch_size
+        if self.steps_per_epoch < 1:
+            raise TrainingRunError(f"an epoch holds {self.samples_per_epoch} samples, fewer than one batch of {cfg.batch_size}")
+        self.features: torch.Tensor | None = None
+        self._reader: RowReader | None = None
+
+    # -- data
+
+    def example(self, row: int) -> Example:
+        e = self._examples.get(row)
+        if e is None:
+            e = self._examples[row] = self.encoder.encode(self.prompts[row], self.actions[row])
+        return e
+
+    def prepare_features(self) -> None:
+        if self.cfg.cached_features:
+            from aerialvla.vla.features import cached_features
+
+            self.features = cached_features(self.model.model.vision_tower, self.index, self.preprocess,
+                                            self.out / "features", workers=self.cfg.workers, progress=self.progress)
+
+    def images(self, rows: np.ndarray, pixel_values: torch.Tensor | None = None) -> dict[str, Any]:
+        from aerialvla.vla.model import image_inputs
+
+        if self.features is not None:
+            return image_inputs(self.model, features=self.features[torch.as_tensor(np.array(rows, dtype=np.int64))].to(self.device))
+        if pixel_values is None:
+            if self._reader is None:
+                self._reader = RowReader(self.index.files)
+            pixel_values = self.preprocess(self._reader.images(rows))
+        dtype = next(p for p in self.model.parameters()).dtype
+        return image_inputs(self.model, pixel_values=pixel_values.to(self.device, dtype))
+
+    def plan(self, epoch: int) -> np.ndarray:
+        p = epoch_plan(self.index.labels, self.train_rows, self.counts, seed=self.cfg.seed, epoch=epoch,
+                       buffer=self.cfg.shuffle_buffer)
+        return p[: self.steps_per_epoch * self.cfg.batch_size]
+
+    def batch(self, rows: np.ndarray) -> dict[str, torch.Tensor]:
+        weights = np.where(self.is_turn[rows], self.cfg.turn_dpsi_weight, 1.0)
+        b = collate([self.example(int(r)) for r in rows], self.tokenizer.pad_token_id, weights.tolist())
+        return {k: v.to(self.device) for k, v in b.items()}
+
+    def micro_batches(self, epoch: int, start_step: int):
+        """(rows, pixel values or None) micro-batches of `epoch` from optimizer step `start_step` on."""
+        plan = self.plan(epoch)
+        mb = self.cfg.micro_batch_size
+        first = start_step * self.cfg.accumulation
+        if self.features is not None:
+            for i in range(first, len(plan) // mb):
+                yield plan[i * mb:(i + 1) * mb], None
+            return
+        for b in image_loader(ImageBatches(self.index.files, plan, mb, self.preprocess), self.cfg.workers,
+                                           start=first):
+            yield b["rows"].numpy(), b["pixel_values"]
+
+    # -- one step
+
+    def step(self, optimizer: torch.optim.Optimizer, scheduler: Any, micro: list[tuple[np.ndarray, torch.Tensor | None]]) -> tuple[float, int]:
+        """One optimizer step over the micro-batches: (summed label-token cross-entropy, label tokens)."""
+        from aerialvla.vla.model import weighted_loss
+
+        batches = [self.batch(rows) for rows, _ in micro]
+        total = float(sum(b["weights"][:, 1:].sum().item() for b in batches))
+        ce_sum, tokens = 0.0, 0
+        autocast = torch.autocast("cuda", dtype=torch.bfloat16) if self.device.type == "cuda" else _Null()
+        for (rows, pixels), b in zip(micro, batches):
+            with autocast:
+                loss, ce = weighted_loss(self.model, b, self.images(rows, pixels), total)
+            loss.backward()
+            ce_sum += float(ce)
+            tokens += int((b["targets"][:, 1:] != -100).sum())
+        torch.nn.utils.clip_grad_norm_([p for p in self.model.parameters() if p.requires_grad], self.cfg.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        optimizer.zero_grad(set_to_none=True)
+        return ce_sum, tokens
+
+    @torch.no_grad()
+    def val_loss(self, rows: np.ndarray) -> float | None:
+        """Mean label-token cross-entropy (teacher forced) over `rows`."""
+        from aerialvla.vla.model import weighted_loss
+
+        if not len(rows):
+            return None
+        self.model.eval()
+        ce_sum, tokens = 0.0, 0
+        for i in range(0, len(rows), VAL_BATCH):
+            chunk = rows[i:i + VAL_BATCH]
+            b = self.batch(chunk)
+            b["weights"] = (b["targets"] != -100).float()
+            _, ce = weighted_loss(self.model, b, self.images(chunk), 1.0)
+            ce_sum += float(ce)
+            tokens += int((b["targets"][:, 1:] != -100).sum())
+        self.model.train()
+        return ce_sum / max(tokens, 1)
+
+
+class _Null:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: Any) -> None:
+        return None
+
+
+def _log(path: Path, record: dict[str, Any]) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(record, sort_keys=True) + "\n")
+
+
+def total_steps(cfg: TrainConfig, steps_per_epoch: int, seconds_per_step: float | None) -> int:
+    if cfg.minutes is not None:
+        assert seconds_per_step is not None
+        return max(1, int(cfg.minutes * 60.0 / seconds_per_step))
+    return max(1, math.ceil(cfg.epochs * steps_per_epoch))
+
+
+def _time_steps(trainer: Trainer) -> float:
+    """Seconds per optimizer step, timed on a throw-away copy of the optimizer (the weights are
+    restored afterwards, so the run itself does not depend on the timing)."""
+    saved = {n: p.detach().clone() for n, p in trainer.model.named_parameters() if p.requires_grad}
+    rng = torch.get_rng_state()
+    opt = _optimizer(trainer.model, trainer.cfg)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 1.0)
+    it = trainer.micro_batches(0, 0)
+    acc = trainer.cfg.accumulation
+    trainer.step(opt, sched, [next(it) for _ in range(acc)])  # warm-up, not timed
+    t0 = time.perf_counter()
+    for _ in range(TIMING_STEPS):
+        trainer.step(opt, sched, [next(it) for _ in range(acc)])
+    per_step = (time.perf_counter() - t0) / TIMING_STEPS
+    params = dict(trainer.model.named_parameters())
+    with torch.no_grad():
+        for n, v in saved.items():
+            params[n].copy_(v)
+    torch.set_rng_state(rng)
+    return per_step
+
+
+def train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool = False, force: bool = False,
+          progress: bool = True, log=None) -> TrainReport:
+    """Train `cfg` on the curated `runs` into `out` (see the module docstring)."""
+    say = log or (lambda msg: None)
+    t_start = time.monotonic()
+    out = Path(out)
+    index = open_runs(runs)
+    if cfg.model == "base":
+        from aerialvla.vla.model import read_base_config
+
+        read_base_config(Path(cfg.base))  # type: ignore[arg-type]  # before anything is written
+    identity = _identity(cfg, index)
+    record = _claim(out, identity, resume=resume, force=force)
+    if record is not None and record.get("complete"):
+        return TrainReport(out, up_to_date=True, steps=record["total_steps"], validation=record.get("validation", {}))
+    out.mkdir(parents=True, exist_ok=True)
+    remove_stale_temps(out)
+    for tmp in out.glob(".state-*.tmp"):
+        shutil.rmtree(tmp, ignore_errors=True)
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    trainer = Trainer(cfg, index, out, progress=progress)
+    from aerialvla.vla.model import count_parameters
+
+    params = count_parameters(trainer.model)
+    say(f"model {trainer.kind}: {params['trainable']:,} trainable of {params['total']:,} parameters; "
+        f"{len(trainer.train_rows)} training frames ({trainer.samples_per_epoch} samples per epoch with oversampling), "
+        f"validation: " + ", ".join(f"{k} {len(v)}" for k, v in trainer.val_groups.items()))
+    trainer.prepare_features()
+    if record is None:
+        steps = total_steps(cfg, trainer.steps_per_epoch, _time_steps(trainer) if cfg.minutes is not None else None)
+        record = {"identity": identity, "config": cfg.to_dict(), "runs": index.manifests, "preset": index.preset,
+                  "total_steps": steps, "steps_per_epoch": trainer.steps_per_epoch, "complete": False,
+                  "toolkit": __version__}
+        write_json_atomic(out / RUN_FILE, record)
+    steps = int(record["total_steps"])
+    model = trainer.model
+    model.train()
+    optimizer = _optimizer(model, cfg)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, steps, cfg.warmup))
+    progress_state = load_state(out, model, optimizer, scheduler) or {"step": 0, "ce": 0.0, "tokens": 0}
+    start = int(progress_state["step"])
+    metrics = out / "metrics.jsonl"
+    _truncate_metrics(metrics, start)
+    if start:
+        say(f"resuming at step {start} of {steps}")
+    bar = tqdm(total=steps, initial=start, desc="train", unit="step", disable=not progress, file=sys.stderr)
+    ce_acc, tok_acc = float(progress_state["ce"]), int(progress_state["tokens"])
+    t_log, samples_log = time.perf_counter(), 0
+    t_loop, samples_loop = time.perf_counter(), 0
+    step = start
+    spe = trainer.steps_per_epoch
+    while step < steps:
+        epoch = step // spe
+        it = trainer.micro_batches(epoch, step % spe)
+        while step < steps and step // spe == epoch:
+            micro = [next(it) for _ in range(cfg.accumulation)]
+            ce, tok = trainer.step(optimizer, scheduler, micro)
+            step += 1
+            ce_acc, tok_acc = ce_acc + ce, tok_acc + tok
+            samples_log += cfg.batch_size
+            samples_loop += cfg.batch_size
+            bar.update(1)
+            if step % cfg.log_every == 0 or step == steps:
+                now = time.perf_counter()
+                rate = samples_log / max(now - t_log, 1e-9)
+                _log(metrics, {"step": step, "epoch": step / spe, "samples": step * cfg.batch_size,
+                               "loss": ce_acc / max(tok_acc, 1), "lr": scheduler.get_last_lr()[0],
+                               "samples_per_s": rate})
+                bar.set_postfix(loss=f"{ce_acc / max(tok_acc, 1):.3f}", rate=f"{rate:.0f}/s")
+                ce_acc, tok_acc, t_log, samples_log = 0.0, 0, now, 0
+            if step % spe == 0 or step == steps:
+                vl = {k: trainer.val_loss(v) for k, v in trainer.val_groups.items()}
+                _log(metrics, {"step": step, "epoch": step / spe, "val_loss": vl})
+            if step % cfg.checkpoint_every == 0 or step == steps:
+                save_state(out, step, model, optimizer, scheduler, {"ce": ce_acc, "tokens": tok_acc})
+    bar.close()
+    loop_s = time.perf_counter() - t_loop
+    rate = samples_loop / loop_s if samples_loop else None
+    validation = final_validation(trainer)
+    _log(metrics, {"step": steps, "validation": validation})
+    meta = {"kind": trainer.kind, "preset": index.preset, "base": cfg.base, "runs": index.manifests,
+            "dataset_hash": index.dataset_hash, "training_config": cfg.to_dict(), "steps": steps,
+            "parameters": params, "validation": validation, "toolkit": __version__,
+            "frames": {"train": int(len(trainer.train_rows)), **{k: int(len(v)) for k, v in trainer.val_groups.items()}}}
+    from aerialvla.vla.card import write_card
+    from aerialvla.vla.checkpoint import save_checkpoint
+
+    model.eval()
+    save_checkpoint(out / "checkpoint", model, trainer.tokenizer, trainer.preprocess, meta)
+    record.update(complete=True, validation=validation, samples_per_s=rate)
+    write_json_atomic(out / RUN_FILE, record)
+    write_card(out, record, meta)
+    return TrainReport(out, up_to_date=False, steps=steps, resumed_from=start, samples_per_s=rate,
+                       validation=validation, wall_s=time.monotonic() - t_start)
+
+
+def final_validation(trainer: Trainer) -> dict[str, Any]:
+    """Figures of every validation group (`aerialvla.vla.validation`) from constrained greedy decoding."""
+    from aerialvla.vla.decoding import ActionGrammar, greedy_actions
+    from aerialvla.vla.validation import majority, validate
+
+    model, cfg = trainer.model, trainer.cfg
+    model.eval()
+    llava = model.get_base_model() if hasattr(model, "get_base_model") else model
+    grammar = ActionGrammar(trainer.tokenizer, llava.config.text_config.vocab_size)
+    base = majority(trainer.index.labels[trainer.train_rows.tolist()])
+    bar = tqdm(desc="validate", unit="frame", disable=not trainer.progress, file=sys.stderr)
+
+    def predict(prompts: list[str], rows: np.ndarray) -> list[str]:
+        out: list[str] = []
+        for i in range(0, len(prompts), VAL_BATCH):
+            ids = [trainer.encoder.prompt_ids(p) for p in prompts[i:i + VAL_BATCH]]
+            out += greedy_actions(model, ids, trainer.images(rows[i:i + VAL_BATCH]), grammar, trainer.tokenizer.pad_token_id)
+            bar.update(len(ids))
+        return out
+
+    result: dict[str, Any] = {}
+    for name, rows in trainer.val_groups.items():
+        if cfg.max_val_frames is not None and len(rows) > cfg.max_val_frames:
+            rows = np.sort(np.random.default_rng([cfg.seed, 0x7A2]).choice(rows, cfg.max_val_frames, replace=False))
+        result[name] = validate(trainer.index.labels[rows.tolist()], predict, base)
+    bar.close()
+    return result
+
+

@@ -1,0 +1,103 @@
+"""A tiny curated run for the training tests: TravelUAV-layout trajectories written with
+tests/factory.py (some turning left or right, targets on both sides), curated by the real
+pipeline, so the shards pass `validate` exactly as a user's would. And a tiny training config
+whose runs take seconds."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import execute
+from factory import write_trajectory
+
+from aerialvla import traveluav as tu
+
+# (map, uuid, yaw rate rad/s, target (N, E, D)); 6 image frames each (26 log ticks).
+TRAJECTORIES = (
+    ("MapA", "t-left-0", -0.5, (60.0, -80.0, 0.0)),
+    ("MapA", "t-right-0", 0.5, (60.0, 80.0, 0.0)),
+    ("MapA", "t-straight-0", 0.0, (200.0, 5.0, 0.0)),
+    ("MapA", "t-left-1", -0.4, (20.0, -60.0, 0.0)),
+    ("MapB", "t-right-1", 0.4, (20.0, 60.0, 0.0)),
+    ("MapB", "t-straight-1", 0.0, (150.0, -40.0, 0.0)),
+    ("MapB", "t-left-2", -0.6, (-30.0, -50.0, 0.0)),
+    ("MapB", "t-right-2", 0.6, (-30.0, 50.0, 0.0)),
+)
+TEST_SEEN = "MapB/t-right-2"  # in the test_seen split file; everything else is train
+N_FRAMES = 6
+
+TINY = {"lm_hidden": 32, "lm_layers": 1, "lm_heads": 2, "lm_intermediate": 64, "batch_size": 8, "micro_batch_size": 4,
+        "epochs": 1.0, "val_fraction": 0.2, "checkpoint_every": 2, "log_every": 1, "workers": 0, "shuffle_buffer": 16,
+        "repeat_turn": 2,
+        "lr": 3e-3}
+
+
+def write_source(root: Path) -> None:
+    for map_name, uuid, yaw_rate, target in TRAJECTORIES:
+        write_trajectory(root, map_name, uuid, n_frames=N_FRAMES, yaw_rate=yaw_rate, target=target, speed=3.0,
+                         descriptions=(f"the {uuid.split('-')[1]} target box",))
+    entries = {s: [] for s in ("train", "test_seen")}
+    for map_name, uuid, _, _ in TRAJECTORIES:
+        key = f"{map_name}/{uuid}"
+        entries["test_seen" if key == TEST_SEEN else "train"].append((key, N_FRAMES))
+    tu.write_split_files(root, entries)
+
+
+def make_run(tmp: Path) -> Path:
+    """Curate the tiny source into tmp/run (224-pixel mosaics, as the benchmark's)."""
+    src = tmp / "src"
+    write_source(src)
+    execute(src, tmp / "run", {"mosaic": {"size": 224}, "shards": {"frames_per_shard": 20}})
+    return tmp / "run"
+
+
+def rewrite_action_text(run: Path, shard: str, row: int, text: str) -> None:
+    """Replace one row's action text and re-record the shard's hash and size in the manifest, so
+    the run still passes `validate` (the tampering a hash cannot catch)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from pipeline.hashing import sha256_file
+
+    path = run / shard
+    table = pq.read_table(path)
+    texts = table.column("action_text").to_pylist()
+    texts[row] = text
+    table = table.set_column(table.schema.get_field_index("action_text"), "action_text", pa.array(texts, pa.string()))
+    pq.write_table(table, path, row_group_size=256)
+    manifest = json.loads((run / "manifest.json").read_text())
+    for rec in manifest["shards"]:
+        if rec["path"] == shard:
+            rec["sha256"], rec["bytes"] = sha256_file(path), path.stat().st_size
+    (run / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
+
+
+def turning_yaw_bin(yaw_rate: float) -> int:
+    """The paper preset's dpsi bin for `yaw_rate` over one 0.5 s image step."""
+    return int(math.floor((yaw_rate * 0.5 + math.pi) / (2 * math.pi) * 98))
+
+
+def tiny_config(**overrides: Any) -> Any:
+    from aerialvla.vla.config import resolve
+
+    return resolve({**TINY, **overrides})
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny curated run, built once per session; tests must not modify it (copy it first)."""
+    return make_run(tmp_path_factory.mktemp("vla-run"))
+
+
+@pytest.fixture(scope="session")
+def trained(tiny_run: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished tiny training run (compact model, EfficientNet tower) on the tiny run: its OUT folder."""
+    from aerialvla.vla.training import train
+
+    out = tmp_path_factory.mktemp("vla-train") / "out"
+    train(tiny_config(epochs=2.0), [tiny_run], out, progress=False)
+    return out
