@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 
-.PHONY: setup curate test test-all bench clean
+.PHONY: setup curate train test test-all bench clean
 
 setup: $(STAMP)
 
@@ -21,6 +21,12 @@ $(STAMP): pyproject.toml
 curate: $(STAMP)
 	$(BIN)/aerialvla-data curate
 
+# Records the benchmark's training set once (data/benchmark/train/), curates it
+# (runs/benchmark-train/), trains the compact model into runs/train/ (checkpoint in
+# runs/train/checkpoint/); an interrupted run resumes, a finished one is reported.
+train: $(STAMP)
+	$(BIN)/aerialvla-data train --resume
+
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
@@ -31,6 +37,7 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench.py
 	$(BIN)/python scripts/bench_sim_render.py
 	$(BIN)/python scripts/bench_sim_rpc.py
+	$(BIN)/python scripts/bench_train.py
 
 clean:
 	rm -rf runs/ data/embedded/

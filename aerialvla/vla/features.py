@@ -28,7 +28,7 @@ from tqdm import tqdm
 from torch import nn
 
 from aerialvla.vla.data import ImageBatches, ImagePreprocessor, ShardFile, ShardIndex, image_loader
-from aerialvla.vla.tower import EfficientNetLiteTower, backbone_features
+from aerialvla.vla.tower import EfficientNetLiteTower, backbone, backbone_features
 from pipeline.atomic import write_bytes_atomic, write_json_atomic
 
 CHUNK = 1024
@@ -45,16 +45,24 @@ def tower_hash(tower: EfficientNetLiteTower) -> str:
 
 class FeatureBatches(ImageBatches):
     """Batch b of `plan` as {"rows", "features"}: decoded and run through the backbone where it
-    is loaded (a worker process holds its own copy of the backbone)."""
+    is loaded. The backbone travels to a worker process as serialized bytes (pickling the module
+    would share every tensor through its own file descriptor) and is rebuilt there once."""
 
     def __init__(self, files: list[ShardFile], plan: np.ndarray, batch_size: int, preprocess: ImagePreprocessor,
-                 backbone: nn.Module, feature: str) -> None:
+                 tower: EfficientNetLiteTower) -> None:
         super().__init__(files, plan, batch_size, preprocess)
-        self.backbone, self.feature = backbone, feature
+        buf = io.BytesIO()
+        torch.save(tower.backbone.state_dict(), buf)
+        self.state, self.image_size, self.feature = buf.getvalue(), tower.config.image_size, tower.config.feature
+        self._net: nn.Module | None = None
 
     def __getitem__(self, b: int) -> dict[str, torch.Tensor]:
+        if self._net is None:
+            self._net = backbone(self.image_size)
+            self._net.load_state_dict(torch.load(io.BytesIO(self.state), weights_only=True))
+            self._net.eval()
         item = super().__getitem__(b)
-        return {"rows": item["rows"], "features": backbone_features(self.backbone, self.feature, item["pixel_values"])}
+        return {"rows": item["rows"], "features": backbone_features(self._net, self.feature, item["pixel_values"])}
 
 
 def _save_npy(path: Path, array: np.ndarray) -> None:
@@ -79,8 +87,7 @@ def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess:
     if todo:
         rows = np.concatenate([np.arange(c * CHUNK, min(n, (c + 1) * CHUNK)) for c, _ in todo])
         tower.eval()  # the backbone is always in eval mode; this also sets the rest
-        batches = image_loader(FeatureBatches(index.files, rows, BATCH, preprocess, tower.backbone, tower.config.feature),
-                               workers)
+        batches = image_loader(FeatureBatches(index.files, rows, BATCH, preprocess, tower), workers)
         bar = tqdm(total=len(rows), desc="features", unit="frame", disable=not progress, file=sys.stderr)
         pending: list[np.ndarray] = []
         pending_rows = 0

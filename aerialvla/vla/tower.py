@@ -56,7 +56,7 @@ class EfficientNetLiteTowerConfig(PreTrainedConfig):
         return (self.image_size // STRIDE) ** 2
 
 
-def _backbone(image_size: int) -> nn.Module:
+def backbone(image_size: int) -> nn.Module:
     from efficientnet_lite_pytorch import EfficientNet
 
     net = EfficientNet.from_name(VARIANT, image_size=image_size)
@@ -93,7 +93,7 @@ class EfficientNetLiteTower(PreTrainedModel):
 
     def __init__(self, config: EfficientNetLiteTowerConfig) -> None:
         super().__init__(config)
-        self.backbone = _backbone(config.image_size)
+        self.backbone = backbone(config.image_size)
         self.norm = nn.LayerNorm(config.hidden_size, eps=config.layer_norm_eps)
         self.position_embedding = nn.Parameter(torch.zeros(config.num_tokens, config.hidden_size))
         self.post_init()

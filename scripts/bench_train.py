@@ -1,0 +1,214 @@
+"""`make bench`: the training side. Prints figures; asserts nothing.
+
+- loader: our shard loader (Parquet row groups, JPEG decode, normalisation, worker processes)
+  against a floor measured in the same run on the same frames, batch size and worker count: an
+  on-the-fly loader that builds each mosaic from the two source PNGs as the released AeroVLA code
+  does (PIL: each view bicubic to 224 x 224, pasted into 224 x 448, then the Siglip image
+  processor squashes it to 224 x 224, rescales and normalises). Goal: ratio >= 10.
+- feature extraction: the frozen EfficientNet-Lite0's one-time cost per frame.
+- training: samples/s of the default compact model (cached features, batch 64), at 1 and 2
+  threads; and of the from-scratch SigLIP tower (live pixels) for comparison.
+- policy: step latency of a checkpoint policy on CPU (JPEG decode, tower, prefill, constrained
+  decoding) over real shard rows, at 1 and 2 threads. Goal: median < 50 ms.
+
+Data: the embedded default recording (`make curate`'s), curated into a temporary folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+class AeroVLAFloor(torch.utils.data.Dataset):
+    """Batches built on the fly from the source PNGs, the released code's way."""
+
+    def __init__(self, pairs: list[tuple[Path, Path]], batch: int) -> None:
+        self.pairs, self.batch = pairs, batch
+        self.processor = None
+
+    def __len__(self) -> int:
+        return (len(self.pairs) + self.batch - 1) // self.batch
+
+    def __getitem__(self, b: int) -> torch.Tensor:
+        from PIL import Image
+        from transformers import SiglipImageProcessor
+
+        if self.processor is None:
+            self.processor = SiglipImageProcessor(size={"height": 224, "width": 224})
+        images = []
+        for front, down in self.pairs[b * self.batch:(b + 1) * self.batch]:
+            canvas = Image.new("RGB", (224, 448))
+            canvas.paste(Image.open(front).convert("RGB").resize((224, 224), Image.BICUBIC), (0, 0))
+            canvas.paste(Image.open(down).convert("RGB").resize((224, 224), Image.BICUBIC), (0, 224))
+            images.append(canvas)
+        return self.processor(images=images, return_tensors="pt")["pixel_values"]
+
+
+def _init(_: int) -> None:
+    torch.set_num_threads(1)
+
+
+def timed_epochs(dataset: torch.utils.data.Dataset, workers: int, epochs: int = 2) -> float:
+    """Samples/s over `epochs` passes through a DataLoader (worker start-up included)."""
+    n = 0
+    t = time.perf_counter()
+    for _ in range(epochs):
+        loader = torch.utils.data.DataLoader(dataset, batch_size=None, num_workers=workers, worker_init_fn=_init,
+                                             prefetch_factor=4 if workers else None,
+                                             multiprocessing_context="forkserver" if workers else None)
+        for batch in loader:
+            x = batch["pixel_values"] if isinstance(batch, dict) else batch
+            n += len(x)
+    return n / (time.perf_counter() - t)
+
+
+def bench_loader(run: Path, source: Path, workers: int) -> None:
+    from aerialvla.vla.data import ImageBatches, ImagePreprocessor, open_runs
+    from aerialvla.vla.tower import IMAGE_MEAN, IMAGE_STD
+
+    index = open_runs([run])
+    labels = index.labels
+    plan = np.random.default_rng(0).permutation(labels.height)
+    ours = timed_epochs(ImageBatches(index.files, plan, 64, ImagePreprocessor(224, IMAGE_MEAN, IMAGE_STD)), workers)
+    pairs = []
+    for r in plan:
+        traj, frame = labels["traj_id"][int(r)], int(labels["frame"][int(r)])
+        pairs.append((source / traj / "frontcamera" / f"{frame:06d}.png", source / traj / "downcamera" / f"{frame:06d}.png"))
+    floor = timed_epochs(AeroVLAFloor(pairs, 64), workers)
+    print(f"[loader: {labels.height} frames x 2 epochs, batch 64, {workers} workers]")
+    print(f"  on-the-fly from the PNGs (AeroVLA way) {floor:8.1f} samples/s")
+    print(f"  shard loader (Parquet + JPEG)          {ours:8.1f} samples/s   ratio {ours / floor:.1f}x (goal >= 10x)")
+
+
+def bench_features(run: Path, workers: int, out: Path) -> None:
+    from aerialvla.vla.config import resolve
+    from aerialvla.vla.data import open_runs
+    from aerialvla.vla.features import cached_features
+    from aerialvla.vla.model import compact_model
+    from aerialvla.vla.tokenizer import build_tokenizer
+
+    index = open_runs([run])
+    model, pre = compact_model(resolve({}), build_tokenizer(index.labels.get_column("prompt").unique().sort().to_list()))
+    t = time.perf_counter()
+    feats = cached_features(model.model.vision_tower, index, pre, out, workers=workers, progress=False)
+    dt = time.perf_counter() - t
+    print(f"[feature extraction, EfficientNet-Lite0 224 px, {workers} worker processes x 1 thread]")
+    print(f"  {len(feats) / dt:8.1f} frames/s  ({1000 * dt / len(feats):.1f} ms per frame, once per dataset)")
+
+
+def bench_training(run: Path, steps: int) -> None:
+    from aerialvla.vla.config import resolve
+    from aerialvla.vla.data import collate, open_runs
+    from aerialvla.vla.model import compact_model, freeze_for_training, image_inputs, weighted_loss
+    from aerialvla.vla.tokenizer import ExampleEncoder, build_tokenizer
+
+    index = open_runs([run])
+    labels = index.labels
+    tok = build_tokenizer(labels.get_column("prompt").unique().sort().to_list())
+    rows = np.random.default_rng(0).permutation(labels.height)[:64]
+    print(f"[training step, batch 64, {steps} steps after 3 warm-up]")
+    for tower in ("efficientnet-lite0", "siglip"):
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            cfg = resolve({"tower": tower})
+            model, pre = compact_model(cfg, tok)
+            freeze_for_training(model, cfg)
+            model.train()
+            enc = ExampleEncoder(tok, model.config.image_token_id, model.config.image_seq_length)
+            batch = collate([enc.encode(labels["prompt"][int(r)], labels["action_text"][int(r)]) for r in rows],
+                            tok.pad_token_id, [1.0] * len(rows))
+            if tower == "siglip":
+                from aerialvla.vla.data import RowReader
+
+                images = image_inputs(model, pixel_values=pre(RowReader(index.files).images(rows)))
+            else:
+                images = None
+                feats = torch.randn(len(rows), 49, 1280).to(torch.float16)
+            opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+            for i in range(steps + 3):
+                if i == 3:
+                    t = time.perf_counter()
+                loss, _ = weighted_loss(model, batch, images or image_inputs(model, features=feats), 1.0)
+                loss.backward()
+                opt.step()
+                opt.zero_grad()
+            rate = steps * len(rows) / (time.perf_counter() - t)
+            what = "cached features" if tower != "siglip" else "from scratch, live pixels"
+            print(f"  {tower:<18} ({what:<25}) {threads} thread(s) {rate:8.1f} samples/s")
+
+
+def bench_policy(run: Path, checkpoint: Path | None, tmp: Path, n: int) -> None:
+    import pyarrow.parquet as pq
+
+    from aerialvla.policy import Observation, load_policy
+    from aerialvla.vla.checkpoint import save_checkpoint
+    from aerialvla.vla.config import resolve
+    from aerialvla.vla.data import open_runs
+    from aerialvla.vla.model import compact_model
+    from aerialvla.vla.tokenizer import build_tokenizer
+
+    index = open_runs([run])
+    if checkpoint is None:  # the default architecture, untrained: latency does not depend on the weights
+        tok = build_tokenizer(index.labels.get_column("prompt").unique().sort().to_list())
+        model, pre = compact_model(resolve({}), tok)
+        checkpoint = save_checkpoint(tmp / "ckpt", model.eval(), tok, pre, {"kind": "compact", "preset": index.preset})
+    rows = pq.read_table(index.files[0].path, columns=["image", "prompt", "hint"]).to_pylist()[:n]
+    print(f"[policy step on CPU: {checkpoint.name}, {len(rows)} shard rows]")
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        policy = load_policy(str(checkpoint), preset=index.preset)
+        times = []
+        for i, r in enumerate(rows):
+            obs = Observation(step=i, image_jpeg=r["image"], prompt=r["prompt"], hint=r["hint"])
+            t = time.perf_counter()
+            policy.act(obs)
+            times.append(1000 * (time.perf_counter() - t))
+        times = times[3:]
+        print(f"  {threads} thread(s): median {statistics.median(times):.1f} ms, p90 {np.percentile(times, 90):.1f} ms "
+              f"(goal < 50 ms)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--policy-steps", type=int, default=60)
+    ap.add_argument("--checkpoint", type=Path, help="a trained checkpoint folder for the latency figure")
+    args = ap.parse_args()
+    from aerialvla.config import resolve as curation_config
+    from aerialvla.sim.simulate import default_recording
+    from pipeline.hashing import code_version
+    from pipeline.run import run_pipeline
+    from pipeline.stage import RunContext
+    from stages import STAGES
+
+    source = default_recording(ROOT / "data" / "embedded", progress=True)
+    tmp = Path(tempfile.mkdtemp(prefix="aerialvla-bench-train-"))
+    try:
+        run = tmp / "run"
+        cfg = curation_config({}) | {"name": "embedded", "inputs": {}}
+        run_pipeline(STAGES, RunContext(run, source.resolve(), cfg, code_version()), workers=args.workers, progress=False)
+        print(f"{os.cpu_count()} cores; machine load average {os.getloadavg()[0]:.1f} at the start")
+        bench_loader(run, source, args.workers)
+        bench_features(run, args.workers, tmp / "features")
+        bench_training(run, args.steps)
+        bench_policy(run, args.checkpoint, tmp, args.policy_steps)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
