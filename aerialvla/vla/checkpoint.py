@@ -119,10 +119,10 @@ class CheckpointPolicy(Policy):
     @torch.no_grad()
     def act(self, observation: Observation) -> str:
         from aerialvla.vla.decoding import greedy_actions
-        from aerialvla.vla.model import image_inputs
+        from aerialvla.vla.model import image_inputs, tower_dtype
 
         rgb = self.preprocess.resize(observation.image_rgb())
-        pixels = self.preprocess.normalize(rgb[None]).to(self.device, next(self.model.parameters()).dtype)
+        pixels = self.preprocess.normalize(rgb[None]).to(self.device, tower_dtype(self.model))
         if self.cached:
             images = image_inputs(self.model, features=self.model.model.vision_tower.backbone_features(pixels))
         else:

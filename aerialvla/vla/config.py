@@ -38,7 +38,7 @@ class TrainConfig:
     lora_dropout: float = 0.05
     lora_modules: tuple[str, ...] = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
     # schedule
-    epochs: float = 4.0
+    epochs: float = 2.0
     minutes: float | None = None  # instead of epochs: a time budget, turned into a step count once
     batch_size: int = 64  # samples per optimizer step
     micro_batch_size: int = 64  # samples per forward pass; batch_size / micro_batch_size = accumulation
@@ -50,7 +50,7 @@ class TrainConfig:
     # data
     val_fraction: float = 0.1  # of the training trajectories, held out whole
     shuffle_buffer: int = 2048
-    repeat_turn: int = 8  # a frame whose expert turns (|dpsi bin - 49| >= 2) appears this often per epoch
+    repeat_turn: int = 4  # a frame whose expert turns (|dpsi bin - 49| >= 2) appears this often per epoch
     repeat_land: int = 3  # a LAND frame appears this often per epoch
     turn_dpsi_weight: float = 2.0  # loss weight of the yaw digits on turning frames
     # CPU threads of the training process: on a shared 2-core machine one thread is faster than

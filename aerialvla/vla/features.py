@@ -101,4 +101,8 @@ def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess:
                 _save_npy(path, np.concatenate(pending))
                 pending, pending_rows, k = [], 0, k + 1
         bar.close()
-    return torch.from_numpy(np.concatenate([np.load(p) for _, p in chunks]))
+    first = np.load(chunks[0][1])
+    features = torch.empty((n, *first.shape[1:]), dtype=torch.float16)  # filled chunk by chunk: one copy in memory
+    for c, path in chunks:
+        features[c * CHUNK:min(n, (c + 1) * CHUNK)] = torch.from_numpy(first if c == 0 else np.load(path))
+    return features

@@ -127,6 +127,9 @@ def base_model(base: Path, cfg: TrainConfig, *, device: torch.device) -> tuple[A
     lora = LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
                       target_modules=lora_target_pattern(cfg.lora_modules), modules_to_save=[PROJECTOR], bias="none")
     model = get_peft_model(model, lora)
+    for p in model.parameters():  # trained weights stay float32 (bf16 autocast does the arithmetic)
+        if p.requires_grad:
+            p.data = p.data.float()
     if device.type == "cuda":
         model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
     return model.to(device), tokenizer, preprocess
@@ -146,6 +149,10 @@ def image_inputs(model: nn.Module, *, pixel_values: torch.Tensor | None = None,
         image = getattr(inner, PROJECTOR)(inner.vision_tower.adapt(features))
         return {"mm_encoder_outputs": {"image": BaseModelOutputWithPooling(pooler_output=list(image))}}
     return {"pixel_values": pixel_values}
+
+
+def tower_dtype(model: nn.Module) -> torch.dtype:
+    return next(llava_of(model).model.vision_tower.parameters()).dtype
 
 
 def uses_cached_features(model: nn.Module) -> bool:

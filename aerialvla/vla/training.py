@@ -25,6 +25,7 @@ import math
 import shutil
 import sys
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,8 @@ from tqdm import tqdm
 
 from aerialvla import __version__
 from aerialvla.errors import AerialVLAError
+from aerialvla.vla.card import write_card
+from aerialvla.vla.checkpoint import save_checkpoint
 from aerialvla.vla.config import TrainConfig
 from aerialvla.vla.data import (
     ImageBatches,
@@ -49,7 +52,21 @@ from aerialvla.vla.data import (
     split_rows,
     turning,
 )
-from aerialvla.vla.tokenizer import Example, ExampleEncoder
+from aerialvla.vla.decoding import ActionGrammar, greedy_actions
+from aerialvla.vla.features import cached_features
+from aerialvla.vla.model import (
+    base_model,
+    compact_model,
+    count_parameters,
+    freeze_for_training,
+    image_inputs,
+    llava_of,
+    read_base_config,
+    tower_dtype,
+    weighted_loss,
+)
+from aerialvla.vla.tokenizer import Example, ExampleEncoder, build_tokenizer
+from aerialvla.vla.validation import majority, validate
 from pipeline.atomic import remove_stale_temps, write_bytes_atomic, write_json_atomic
 
 RUN_FILE = "run.json"
@@ -186,9 +203,6 @@ class Trainer:
     """Everything one run needs: data, model, examples, images; `step()` runs one optimizer step."""
 
     def __init__(self, cfg: TrainConfig, index: ShardIndex, out: Path, *, progress: bool) -> None:
-        from aerialvla.vla.model import base_model, compact_model, freeze_for_training
-        from aerialvla.vla.tokenizer import build_tokenizer
-
         self.cfg, self.index, self.out, self.progress = cfg, index, out, progress
         self.device = torch.device("cuda" if cfg.model == "base" and torch.cuda.is_available() else "cpu")
         self.train_rows, self.val_groups = split_rows(index.labels, cfg.val_fraction, cfg.seed)
@@ -207,7 +221,7 @@ class Trainer:
             model, tokenizer, preprocess = base_model(Path(cfg.base), cfg, device=self.device)  # type: ignore[arg-type]
             self.kind = "lora"
         self.model, self.tokenizer, self.preprocess = model, tokenizer, preprocess
-        llava = model.get_base_model() if hasattr(model, "get_base_model") else model
+        llava = llava_of(model)
         self.encoder = ExampleEncoder(tokenizer, llava.config.image_token_id, llava.config.image_seq_length)
         self._examples: dict[int, Example] = {}
         self.counts = repeats(labels, self.train_rows, cfg.repeat_turn, cfg.repeat_land)
@@ -228,22 +242,17 @@ class Trainer:
 
     def prepare_features(self) -> None:
         if self.cfg.cached_features:
-            from aerialvla.vla.features import cached_features
-
             self.features = cached_features(self.model.model.vision_tower, self.index, self.preprocess,
                                             self.out / "features", workers=self.cfg.workers, progress=self.progress)
 
     def images(self, rows: np.ndarray, pixel_values: torch.Tensor | None = None) -> dict[str, Any]:
-        from aerialvla.vla.model import image_inputs
-
         if self.features is not None:
             return image_inputs(self.model, features=self.features[torch.as_tensor(np.array(rows, dtype=np.int64))].to(self.device))
         if pixel_values is None:
             if self._reader is None:
                 self._reader = RowReader(self.index.files)
             pixel_values = self.preprocess(self._reader.images(rows))
-        dtype = next(p for p in self.model.parameters()).dtype
-        return image_inputs(self.model, pixel_values=pixel_values.to(self.device, dtype))
+        return image_inputs(self.model, pixel_values=pixel_values.to(self.device, tower_dtype(self.model)))
 
     def plan(self, epoch: int) -> np.ndarray:
         p = epoch_plan(self.index.labels, self.train_rows, self.counts, seed=self.cfg.seed, epoch=epoch,
@@ -264,20 +273,18 @@ class Trainer:
             for i in range(first, len(plan) // mb):
                 yield plan[i * mb:(i + 1) * mb], None
             return
-        for b in image_loader(ImageBatches(self.index.files, plan, mb, self.preprocess), self.cfg.workers,
-                                           start=first):
+        loader = image_loader(ImageBatches(self.index.files, plan, mb, self.preprocess), self.cfg.workers, start=first)
+        for b in loader:
             yield b["rows"].numpy(), b["pixel_values"]
 
     # -- one step
 
     def step(self, optimizer: torch.optim.Optimizer, scheduler: Any, micro: list[tuple[np.ndarray, torch.Tensor | None]]) -> tuple[float, int]:
         """One optimizer step over the micro-batches: (summed label-token cross-entropy, label tokens)."""
-        from aerialvla.vla.model import weighted_loss
-
         batches = [self.batch(rows) for rows, _ in micro]
         total = float(sum(b["weights"][:, 1:].sum().item() for b in batches))
         ce_sum, tokens = 0.0, 0
-        autocast = torch.autocast("cuda", dtype=torch.bfloat16) if self.device.type == "cuda" else _Null()
+        autocast = torch.autocast("cuda", dtype=torch.bfloat16) if self.device.type == "cuda" else nullcontext()
         for (rows, pixels), b in zip(micro, batches):
             with autocast:
                 loss, ce = weighted_loss(self.model, b, self.images(rows, pixels), total)
@@ -293,8 +300,6 @@ class Trainer:
     @torch.no_grad()
     def val_loss(self, rows: np.ndarray) -> float | None:
         """Mean label-token cross-entropy (teacher forced) over `rows`."""
-        from aerialvla.vla.model import weighted_loss
-
         if not len(rows):
             return None
         self.model.eval()
@@ -308,14 +313,6 @@ class Trainer:
             tokens += int((b["targets"][:, 1:] != -100).sum())
         self.model.train()
         return ce_sum / max(tokens, 1)
-
-
-class _Null:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: Any) -> None:
-        return None
 
 
 def _log(path: Path, record: dict[str, Any]) -> None:
@@ -360,8 +357,6 @@ def train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool = False
     out = Path(out)
     index = open_runs(runs)
     if cfg.model == "base":
-        from aerialvla.vla.model import read_base_config
-
         read_base_config(Path(cfg.base))  # type: ignore[arg-type]  # before anything is written
     identity = _identity(cfg, index)
     record = _claim(out, identity, resume=resume, force=force)
@@ -374,8 +369,6 @@ def train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool = False
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     trainer = Trainer(cfg, index, out, progress=progress)
-    from aerialvla.vla.model import count_parameters
-
     params = count_parameters(trainer.model)
     say(f"model {trainer.kind}: {params['trainable']:,} trainable of {params['total']:,} parameters; "
         f"{len(trainer.train_rows)} training frames ({trainer.samples_per_epoch} samples per epoch with oversampling), "
@@ -437,9 +430,6 @@ def train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool = False
             "dataset_hash": index.dataset_hash, "training_config": cfg.to_dict(), "steps": steps,
             "parameters": params, "validation": validation, "toolkit": __version__,
             "frames": {"train": int(len(trainer.train_rows)), **{k: int(len(v)) for k, v in trainer.val_groups.items()}}}
-    from aerialvla.vla.card import write_card
-    from aerialvla.vla.checkpoint import save_checkpoint
-
     model.eval()
     save_checkpoint(out / "checkpoint", model, trainer.tokenizer, trainer.preprocess, meta)
     record.update(complete=True, validation=validation, samples_per_s=rate)
@@ -451,12 +441,9 @@ def train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool = False
 
 def final_validation(trainer: Trainer) -> dict[str, Any]:
     """Figures of every validation group (`aerialvla.vla.validation`) from constrained greedy decoding."""
-    from aerialvla.vla.decoding import ActionGrammar, greedy_actions
-    from aerialvla.vla.validation import majority, validate
-
     model, cfg = trainer.model, trainer.cfg
     model.eval()
-    llava = model.get_base_model() if hasattr(model, "get_base_model") else model
+    llava = llava_of(model)
     grammar = ActionGrammar(trainer.tokenizer, llava.config.text_config.vocab_size)
     base = majority(trainer.index.labels[trainer.train_rows.tolist()])
     bar = tqdm(desc="validate", unit="frame", disable=not trainer.progress, file=sys.stderr)
