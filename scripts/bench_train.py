@@ -4,7 +4,9 @@
   against a floor measured in the same run on the same frames, batch size and worker count: an
   on-the-fly loader that builds each mosaic from the two source PNGs as the released AeroVLA code
   does (PIL: each view bicubic to 224 x 224, pasted into 224 x 448, then the Siglip image
-  processor squashes it to 224 x 224, rescales and normalises). Goal: ratio >= 10.
+  processor squashes it to 224 x 224, rescales and normalises; without torchvision transformers
+  uses its PIL backend, as here). Measured once the workers are up and with their start-up. Goal:
+  ratio >= 10.
 - feature extraction: the frozen EfficientNet-Lite0's one-time cost per frame.
 - training: samples/s of the default compact model (cached features, batch 64), at 1 and 2
   threads; and of the from-scratch SigLIP tower (live pixels) for comparison.
@@ -44,10 +46,10 @@ class AeroVLAFloor(torch.utils.data.Dataset):
 
     def __getitem__(self, b: int) -> torch.Tensor:
         from PIL import Image
-        from transformers import SiglipImageProcessor
+        from transformers import SiglipImageProcessorPil
 
         if self.processor is None:
-            self.processor = SiglipImageProcessor(size={"height": 224, "width": 224})
+            self.processor = SiglipImageProcessorPil(size={"height": 224, "width": 224})
         images = []
         for front, down in self.pairs[b * self.batch:(b + 1) * self.batch]:
             canvas = Image.new("RGB", (224, 448))
@@ -61,18 +63,24 @@ def _init(_: int) -> None:
     torch.set_num_threads(1)
 
 
-def timed_epochs(dataset: torch.utils.data.Dataset, workers: int, epochs: int = 2) -> float:
-    """Samples/s over `epochs` passes through a DataLoader (worker start-up included)."""
-    n = 0
+def timed_epochs(dataset: torch.utils.data.Dataset, workers: int, epochs: int = 3) -> tuple[float, float]:
+    """(samples/s once the workers are up, samples/s including their start-up) over `epochs`
+    passes through one DataLoader with persistent workers."""
+    loader = torch.utils.data.DataLoader(dataset, batch_size=None, num_workers=workers, worker_init_fn=_init,
+                                         prefetch_factor=4 if workers else None, persistent_workers=workers > 0,
+                                         multiprocessing_context="forkserver" if workers else None)
+    n, n_after, t_first = 0, 0, None
     t = time.perf_counter()
     for _ in range(epochs):
-        loader = torch.utils.data.DataLoader(dataset, batch_size=None, num_workers=workers, worker_init_fn=_init,
-                                             prefetch_factor=4 if workers else None,
-                                             multiprocessing_context="forkserver" if workers else None)
         for batch in loader:
-            x = batch["pixel_values"] if isinstance(batch, dict) else batch
-            n += len(x)
-    return n / (time.perf_counter() - t)
+            k = len(batch["pixel_values"] if isinstance(batch, dict) else batch)
+            n += k
+            if t_first is None:
+                t_first = time.perf_counter()
+            else:
+                n_after += k
+    end = time.perf_counter()
+    return n_after / (end - t_first), n / (end - t)
 
 
 def bench_loader(run: Path, source: Path, workers: int) -> None:
@@ -82,15 +90,16 @@ def bench_loader(run: Path, source: Path, workers: int) -> None:
     index = open_runs([run])
     labels = index.labels
     plan = np.random.default_rng(0).permutation(labels.height)
-    ours = timed_epochs(ImageBatches(index.files, plan, 64, ImagePreprocessor(224, IMAGE_MEAN, IMAGE_STD)), workers)
+    ours, ours_all = timed_epochs(ImageBatches(index.files, plan, 64, ImagePreprocessor(224, IMAGE_MEAN, IMAGE_STD)), workers)
     pairs = []
     for r in plan:
         traj, frame = labels["traj_id"][int(r)], int(labels["frame"][int(r)])
         pairs.append((source / traj / "frontcamera" / f"{frame:06d}.png", source / traj / "downcamera" / f"{frame:06d}.png"))
-    floor = timed_epochs(AeroVLAFloor(pairs, 64), workers)
-    print(f"[loader: {labels.height} frames x 2 epochs, batch 64, {workers} workers]")
-    print(f"  on-the-fly from the PNGs (AeroVLA way) {floor:8.1f} samples/s")
-    print(f"  shard loader (Parquet + JPEG)          {ours:8.1f} samples/s   ratio {ours / floor:.1f}x (goal >= 10x)")
+    floor, floor_all = timed_epochs(AeroVLAFloor(pairs, 64), workers)
+    print(f"[loader: {labels.height} frames x 3 epochs, batch 64, {workers} workers; normalised float32 batches delivered]")
+    print(f"  on-the-fly from the PNGs (AeroVLA way) {floor:8.1f} samples/s  ({floor_all:.1f} with worker start-up)")
+    print(f"  shard loader (Parquet + JPEG)          {ours:8.1f} samples/s  ({ours_all:.1f} with worker start-up)   "
+          f"ratio {ours / floor:.1f}x ({ours_all / floor_all:.1f}x) (goal >= 10x)")
 
 
 def bench_features(run: Path, workers: int, out: Path) -> None:

@@ -209,11 +209,14 @@ class ImagePreprocessor:
         return cv2.resize(rgb, (self.size, self.size), interpolation=cv2.INTER_CUBIC)
 
     def normalize(self, batch: np.ndarray) -> torch.Tensor:
-        """(B, H, W, 3) uint8 RGB -> (B, 3, H, W) float32."""
-        x = torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2).to(torch.float32).div_(255.0)
-        mean = torch.tensor(self.mean, dtype=torch.float32).view(1, 3, 1, 1)
-        std = torch.tensor(self.std, dtype=torch.float32).view(1, 3, 1, 1)
-        return x.sub_(mean).div_(std)
+        """(B, H, W, 3) uint8 RGB -> (B, 3, H, W) float32 (x / 255 - mean) / std, as one scale and
+        one offset per channel (two passes over the output)."""
+        x = torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2)
+        std = np.asarray(self.std, dtype=np.float64)
+        scale = torch.tensor(1.0 / (255.0 * std), dtype=torch.float32).view(1, 3, 1, 1)
+        offset = torch.tensor(-np.asarray(self.mean, dtype=np.float64) / std, dtype=torch.float32).view(1, 3, 1, 1)
+        out = torch.empty(x.shape, dtype=torch.float32)
+        return out.copy_(x).mul_(scale).add_(offset)
 
     def __call__(self, jpegs: Sequence[bytes]) -> torch.Tensor:
         return self.normalize(np.stack([self.resize(decode_jpeg_rgb(j)) for j in jpegs]))
