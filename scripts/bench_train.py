@@ -177,8 +177,8 @@ def bench_policy(run: Path, checkpoint: Path | None, tmp: Path, n: int) -> None:
     rows = pq.read_table(index.files[0].path, columns=["image", "prompt", "hint"]).to_pylist()[:n]
     print(f"[policy step on CPU: {checkpoint.name}, {len(rows)} shard rows]")
     for threads in (1, 2):
-        torch.set_num_threads(threads)
         policy = load_policy(str(checkpoint), preset=index.preset)
+        policy.threads = threads  # the policy's own default is one thread
         times = []
         for i, r in enumerate(rows):
             obs = Observation(step=i, image_jpeg=r["image"], prompt=r["prompt"], hint=r["hint"])

@@ -126,3 +126,9 @@ def make_run(tmp_path: Path) -> Callable[..., Run]:
         return execute(src, tmp_path / out, config, workers=workers)
 
     return make
+
+
+# The training tests' tiny curated run and tiny finished training (tests/vla_factory.py), built
+# once per session for every module that asks (a fixture imported into each module would be one
+# per module).
+from vla_factory import tiny_run, trained  # noqa: E402,F401

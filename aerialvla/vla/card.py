@@ -48,7 +48,8 @@ def _f(v: float | None) -> str:
 
 
 def validation_tables(group: Mapping[str, Any]) -> str:
-    axes = _table(["axis", "exact", "majority exact", "within 2 bins", "majority within 2", "majority bin", "mean |error| (bins)"],
+    axes = _table(["axis", "exact", "majority exact", "within 2 bins", "majority within 2", "majority bin",
+                   "mean |error| (bins)"],
                   [(a, _f(v["exact"]), _f(v["majority_exact"]), _f(v["within2"]), _f(v["majority_within2"]),
                     f"{v['majority_bin']:02d}", _f(v["mean_abs_error"])) for a, v in group["axes"].items()])
     classes = _table(["class", "accuracy", "majority"],
@@ -60,7 +61,8 @@ def validation_tables(group: Mapping[str, Any]) -> str:
     land = group["land"]
     h = group["hint"]
     rows = []
-    for label, key in (("lateral-hint frames", "lateral"), ("lateral-hint frames where the expert turns", "lateral_expert_turning")):
+    for label, key in (("lateral-hint frames", "lateral"),
+                       ("lateral-hint frames where the expert turns", "lateral_expert_turning")):
         b = h[key]
         rows.append((label, b["frames"], b["predicted_turns"], _f(b["turn_agrees_with_hint"]), _f(b["turn_agrees_with_expert"]),
                      _f(b["mirror_flips"]), _f(b["mirror_flips_of_predicted_turns"])))
@@ -81,15 +83,16 @@ def render(record: Mapping[str, Any], meta: Mapping[str, Any], metrics: list[dic
     p = meta["parameters"]
     rate = record.get("samples_per_s")
     last = [m for m in metrics if "loss" in m][-1:] or [{}]
+    what = f"compact Llava ({cfg['tower']} tower)" if meta["kind"] == "compact" else f"LoRA fine-tune of {meta['base']}"
+    epochs = meta["steps"] / record["steps_per_epoch"]
     lines = [
         "# Training card", "",
-        f"A {'compact Llava (' + cfg['tower'] + ' tower)' if meta['kind'] == 'compact' else 'LoRA fine-tune of ' + str(meta['base'])} "
-        f"trained by aerialvla-data {meta['toolkit']} on the curated shards below, action preset `{meta['preset']}`. "
+        f"A {what} trained by aerialvla-data {meta['toolkit']} on the curated shards below, action preset `{meta['preset']}`. "
         f"Checkpoint: `checkpoint/` (fly it with `load_policy(\"<this folder>/checkpoint\")`).", "",
         "## Training", "",
         _table(["", ""], [
             ("parameters", f"{p['trainable']:,} trained of {p['total']:,}"),
-            ("steps", f"{meta['steps']} ({meta['steps'] / record['steps_per_epoch']:.2f} epochs of {record['steps_per_epoch']} steps, "
+            ("steps", f"{meta['steps']} ({epochs:.2f} epochs of {record['steps_per_epoch']} steps, "
                       f"batch {cfg['batch_size']} = {cfg['batch_size'] // cfg['micro_batch_size']} x {cfg['micro_batch_size']})"),
             ("optimiser", f"AdamW lr {cfg['lr']}, weight decay {cfg['weight_decay']}, warm-up {cfg['warmup']:.0%} then cosine, "
                           f"gradient clip {cfg['grad_clip']}, seed {cfg['seed']}"),
@@ -99,6 +102,8 @@ def render(record: Mapping[str, Any], meta: Mapping[str, Any], metrics: list[dic
             ("training throughput", "n/a" if rate is None else f"{rate:.1f} samples/s (whole loop, this run's machine)"),
         ]), "",
         f"![loss]({PLOT})", "",
+        "The training loss is over the oversampled stream (turning frames repeated), the held-out loss over the "
+        "held-out frames as they are: the two are not comparable in level.", "",
         "## Data", "",
         _table(["run (as given)", "manifest sha256"], sorted(meta["runs"].items())), "",
         _table(["frames", "count"], sorted(meta["frames"].items())), "",

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -99,9 +100,13 @@ def load_model(folder: Path, meta: dict[str, Any], *, device: torch.device | Non
 
 class CheckpointPolicy(Policy):
     """The trained model flown step by step: the observation's mosaic and prompt in, constrained
-    greedy action text out."""
+    greedy action text out.
+
+    A step runs on one CPU thread: on a 2-core machine shared with other work, two threads made
+    a step up to 17x slower (README, Performance); on an idle machine two are about 25% faster."""
 
     privileged = False
+    threads = 1
 
     def __init__(self, folder: Path, meta: dict[str, Any], model: Any, tokenizer: Any, preprocess: Any) -> None:
         from aerialvla.vla.decoding import ActionGrammar
@@ -116,22 +121,24 @@ class CheckpointPolicy(Policy):
         self.cached = uses_cached_features(model)
         self.device = next(model.parameters()).device
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def act(self, observation: Observation) -> str:
         from aerialvla.vla.decoding import greedy_actions
-        from aerialvla.vla.model import image_inputs, tower_dtype
+        from aerialvla.vla.model import image_inputs, torch_threads, tower_dtype
 
-        rgb = self.preprocess.resize(observation.image_rgb())
-        pixels = self.preprocess.normalize(rgb[None]).to(self.device, tower_dtype(self.model))
-        if self.cached:
-            images = image_inputs(self.model, features=self.model.model.vision_tower.backbone_features(pixels))
-        else:
-            images = image_inputs(self.model, pixel_values=pixels)
-        prompt = self.encoder.prompt_ids(observation.prompt)
-        return greedy_actions(self.model, [prompt], images, self.grammar, self.tokenizer.pad_token_id)[0]
+        with torch_threads(self.threads) if self.device.type == "cpu" else nullcontext():
+            rgb = self.preprocess.resize(observation.image_rgb())
+            pixels = self.preprocess.normalize(rgb[None]).to(self.device, tower_dtype(self.model))
+            if self.cached:
+                images = image_inputs(self.model, features=self.model.model.vision_tower.backbone_features(pixels))
+            else:
+                images = image_inputs(self.model, pixel_values=pixels)
+            prompt = self.encoder.prompt_ids(observation.prompt)
+            return greedy_actions(self.model, [prompt], images, self.grammar, self.tokenizer.pad_token_id)[0]
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "privileged": False, "checkpoint": str(self.folder), "kind": self.meta["kind"],
+                "threads": self.threads,
                 "preset": self.meta["preset"], "runs": self.meta.get("runs"), "steps": self.meta.get("steps"),
                 "parameters": self.meta.get("parameters")}
 

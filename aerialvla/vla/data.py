@@ -67,11 +67,12 @@ class ShardIndex:
     manifests: dict[str, str]  # run as given -> sha256 of its manifest.json
     preset: str
     files: list[ShardFile]
-    labels: pl.DataFrame  # LABEL_COLUMNS + row, file, row_group, group_row
+    labels: pl.DataFrame  # LABEL_COLUMNS + row, file, row_group
 
     @property
     def dataset_hash(self) -> str:
-        return hashlib.sha256(json.dumps(sorted(self.manifests.values())).encode()).hexdigest()
+        """The runs' manifest hashes in the order given (row ids, and so the epoch plan, follow it)."""
+        return hashlib.sha256(json.dumps([self.manifests[r] for r in self.runs]).encode()).hexdigest()
 
 
 def open_runs(runs: Sequence[Path]) -> ShardIndex:
@@ -108,11 +109,9 @@ def open_runs(runs: Sequence[Path]) -> ShardIndex:
             n = table.height
             fid = len(files)
             files.append(ShardFile(path, next_row, sizes))
-            group = np.repeat(np.arange(len(sizes)), sizes)
-            group_row = np.concatenate([np.arange(s) for s in sizes]) if sizes else np.zeros(0, np.int64)
-            frames.append(table.with_columns(
-                row=pl.Series(np.arange(next_row, next_row + n, dtype=np.int64)), file=pl.lit(fid, pl.Int32),
-                row_group=pl.Series(group.astype(np.int32)), group_row=pl.Series(group_row.astype(np.int32))))
+            group = np.repeat(np.arange(len(sizes), dtype=np.int32), sizes)
+            frames.append(table.with_columns(row=pl.Series(np.arange(next_row, next_row + n, dtype=np.int64)),
+                                             file=pl.lit(fid, pl.Int32), row_group=pl.Series(group)))
             _check_action_texts(table, path)
             next_row += n
         for traj in sorted(set(pl.concat(frames[-len(shards):]).get_column("traj_id").to_list())):

@@ -72,6 +72,7 @@ class ActionGrammar:
         self.candidates = [(t, s) for t, s in enumerate(self.surfaces) if s is not None]
         self._masks: dict[tuple[int, bool, str], torch.Tensor] = {}
         self._finishable: dict[tuple[int, bool, str], bool] = {}
+        self._only: dict[tuple[int, bool, str], int | None] = {}
         if not self.finishable(""):
             raise ValueError("the tokenizer cannot spell an action text (no digit or space tokens)")
 
@@ -97,16 +98,28 @@ class ActionGrammar:
             self._masks[key] = mask
         return mask
 
+    def only(self, text: str) -> int | None:
+        """The one token allowed after `text`, or None when there are several."""
+        key = _state(text)
+        if key not in self._only:
+            idx = torch.nonzero(self.allowed(text)).flatten()
+            self._only[key] = int(idx[0]) if len(idx) == 1 else None
+        return self._only[key]
+
     def max_tokens(self) -> int:
         """An upper bound on the tokens of a complete text plus end-of-sequence."""
         return len(_TEMPLATE) + len(LAND_TEXT) + 1
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def greedy_actions(model: Any, prompts: Sequence[Sequence[int]], images: dict[str, Any], grammar: ActionGrammar,
                    pad_id: int) -> list[str]:
     """Constrained greedy decoding of a batch (prompts left-padded, positions counted from each
-    prompt's first token, one KV cache); `images` are the forward's image arguments for the batch."""
+    prompt's first token, one KV cache); `images` are the forward's image arguments for the batch.
+
+    A token the grammar forces (the only one allowed, for every row still writing: the spaces
+    between numbers) needs no forward pass of its own: it goes into the cache together with the
+    token before it, and a row whose only continuation is end-of-sequence is finished at once."""
     device = next(model.parameters()).device
     n = max(len(p) for p in prompts)
     ids = torch.full((len(prompts), n), pad_id, dtype=torch.long)
@@ -119,21 +132,39 @@ def greedy_actions(model: Any, prompts: Sequence[Sequence[int]], images: dict[st
     out = model(input_ids=ids, attention_mask=mask, position_ids=positions, use_cache=True, logits_to_keep=1, **images)
     texts = [""] * len(prompts)
     done = [False] * len(prompts)
+    rows = range(len(prompts))
+
+    def take(column: list[int]) -> None:
+        for i in rows:
+            if done[i]:
+                continue
+            if column[i] == grammar.eos:
+                done[i] = True
+            else:
+                texts[i] += grammar.surfaces[column[i]]  # type: ignore[operator]
+
     for _ in range(grammar.max_tokens()):
         logits = out.logits[:, -1].float()
         allowed = torch.stack([grammar.allowed(t) for t in texts]).to(device)
-        nxt = logits.masked_fill(~allowed[:, :logits.shape[-1]], float("-inf")).argmax(-1)
-        for i, t in enumerate(nxt.tolist()):
-            if done[i]:
-                continue
-            if t == grammar.eos:
-                done[i] = True
-            else:
-                texts[i] += grammar.surfaces[t]  # type: ignore[operator]
+        column = logits.masked_fill(~allowed[:, :logits.shape[-1]], float("-inf")).argmax(-1).tolist()
+        take(column)
+        feed = [column]
+        while True:  # forced tokens ride along with the next forward pass
+            forced = {i: grammar.only(texts[i]) for i in rows if not done[i]}
+            for i, t in forced.items():
+                if t == grammar.eos:
+                    done[i] = True
+            active = [i for i in forced if not done[i]]
+            if not active or any(forced[i] is None for i in active):
+                break
+            column = [forced[i] if i in active else pad_id for i in rows]  # type: ignore[misc]
+            take(column)
+            feed.append(column)
         if all(done):
             break
-        mask = torch.cat([mask, mask.new_ones((len(prompts), 1))], dim=1)
-        positions = positions[:, -1:] + 1
-        out = model(input_ids=nxt[:, None], attention_mask=mask, position_ids=positions, cache=out.cache,
+        step = torch.tensor(feed, dtype=torch.long, device=device).T
+        mask = torch.cat([mask, mask.new_ones(step.shape)], dim=1)
+        positions = positions[:, -1:] + torch.arange(1, step.shape[1] + 1, device=device)
+        out = model(input_ids=step, attention_mask=mask, position_ids=positions, cache=out.cache,
                     use_cache=True, logits_to_keep=1)
     return texts

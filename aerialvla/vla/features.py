@@ -23,11 +23,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 from tqdm import tqdm
 
-from torch import nn
-
-from aerialvla.vla.data import ImageBatches, ImagePreprocessor, ShardFile, ShardIndex, image_loader
+from aerialvla.vla.data import (
+    ImageBatches,
+    ImagePreprocessor,
+    ShardFile,
+    ShardIndex,
+    image_loader,
+)
 from aerialvla.vla.tower import EfficientNetLiteTower, backbone, backbone_features
 from pipeline.atomic import write_bytes_atomic, write_json_atomic
 
@@ -36,7 +41,9 @@ BATCH = 32  # CHUNK is a multiple: a chunk is whole batches
 
 
 def tower_hash(tower: EfficientNetLiteTower) -> str:
-    h = hashlib.sha256(json.dumps(tower.config.to_dict(), sort_keys=True, default=str).encode())
+    """What the features depend on: the input size, the feature layer and the backbone's weights
+    (not the config's bookkeeping fields, which differ between a fresh and a loaded model)."""
+    h = hashlib.sha256(json.dumps([tower.config.image_size, tower.config.feature]).encode())
     for name, t in sorted(tower.backbone.state_dict().items()):
         h.update(name.encode())
         h.update(t.detach().cpu().contiguous().numpy().tobytes())

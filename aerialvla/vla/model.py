@@ -15,6 +15,8 @@ loss, decoding and the policy run the same code on either.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +48,8 @@ class BaseModelError(AerialVLAError, ValueError):
     """A --base folder is not a loadable Llava-family checkpoint."""
 
 
-def compact_model(cfg: TrainConfig, tokenizer: PreTrainedTokenizerBase) -> tuple[LlavaForConditionalGeneration, ImagePreprocessor]:
+def compact_model(cfg: TrainConfig,
+                  tokenizer: PreTrainedTokenizerBase) -> tuple[LlavaForConditionalGeneration, ImagePreprocessor]:
     """A fresh compact model (seeded initialisation; the EfficientNet backbone from ImageNet) and
     its image preprocessing."""
     if cfg.tower == "efficientnet-lite0":
@@ -170,6 +173,17 @@ def weighted_loss(model: nn.Module, batch: dict[str, torch.Tensor], images: dict
     logits = llava.lm_head(hidden[:, :-1][where]).float()
     ce = F.cross_entropy(logits, targets[where], reduction="none")
     return (ce * batch["weights"][:, 1:][where]).sum() / total_weight, ce.detach().sum()
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run with `n` intra-op threads, then restore the caller's setting."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def count_parameters(model: nn.Module) -> dict[str, int]:

@@ -25,6 +25,7 @@ import math
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -62,6 +63,7 @@ from aerialvla.vla.model import (
     image_inputs,
     llava_of,
     read_base_config,
+    torch_threads,
     tower_dtype,
     weighted_loss,
 )
@@ -247,7 +249,8 @@ class Trainer:
 
     def images(self, rows: np.ndarray, pixel_values: torch.Tensor | None = None) -> dict[str, Any]:
         if self.features is not None:
-            return image_inputs(self.model, features=self.features[torch.as_tensor(np.array(rows, dtype=np.int64))].to(self.device))
+            picked = self.features[torch.as_tensor(np.array(rows, dtype=np.int64))]
+            return image_inputs(self.model, features=picked.to(self.device))
         if pixel_values is None:
             if self._reader is None:
                 self._reader = RowReader(self.index.files)
@@ -279,7 +282,8 @@ class Trainer:
 
     # -- one step
 
-    def step(self, optimizer: torch.optim.Optimizer, scheduler: Any, micro: list[tuple[np.ndarray, torch.Tensor | None]]) -> tuple[float, int]:
+    def step(self, optimizer: torch.optim.Optimizer, scheduler: Any,
+             micro: list[tuple[np.ndarray, torch.Tensor | None]]) -> tuple[float, int]:
         """One optimizer step over the micro-batches: (summed label-token cross-entropy, label tokens)."""
         batches = [self.batch(rows) for rows, _ in micro]
         total = float(sum(b["weights"][:, 1:].sum().item() for b in batches))
@@ -350,8 +354,15 @@ def _time_steps(trainer: Trainer) -> float:
 
 
 def train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool = False, force: bool = False,
-          progress: bool = True, log=None) -> TrainReport:
-    """Train `cfg` on the curated `runs` into `out` (see the module docstring)."""
+          progress: bool = True, log: Callable[[str], None] | None = None) -> TrainReport:
+    """Train `cfg` on the curated `runs` into `out` (see the module docstring), on `cfg.threads`
+    CPU threads (the caller's setting is restored afterwards)."""
+    with torch_threads(cfg.threads):
+        return _train(cfg, runs, out, resume=resume, force=force, progress=progress, log=log)
+
+
+def _train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool, force: bool, progress: bool,
+           log: Callable[[str], None] | None) -> TrainReport:
     say = log or (lambda msg: None)
     t_start = time.monotonic()
     out = Path(out)
@@ -366,7 +377,6 @@ def train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool = False
     remove_stale_temps(out)
     for tmp in out.glob(".state-*.tmp"):
         shutil.rmtree(tmp, ignore_errors=True)
-    torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     trainer = Trainer(cfg, index, out, progress=progress)
     params = count_parameters(trainer.model)

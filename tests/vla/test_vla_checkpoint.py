@@ -4,14 +4,13 @@ import shutil
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from vla_factory import tiny_run, trained  # noqa: F401
 
 from aerialvla.actions import action_text, parse_action_text
 from aerialvla.policy import CheckpointError, Observation, load_policy
 from aerialvla.vla.checkpoint import load_checkpoint_policy, load_model, read_meta
+from aerialvla.vla.data import open_runs
 from aerialvla.vla.decoding import ActionGrammar, greedy_actions
 from aerialvla.vla.features import cached_features
-from aerialvla.vla.data import open_runs
 from aerialvla.vla.model import image_inputs
 from aerialvla.vla.tokenizer import ExampleEncoder
 
@@ -53,7 +52,10 @@ def test_policy_flies_real_shard_rows_with_parseable_text_as_training_decoded_th
     meta = read_meta(trained / "checkpoint")
     model, tok, pre = load_model(trained / "checkpoint", meta)
     index = open_runs([tiny_run])
+    chunk = trained / "features" / "chunk-00000.npy"
+    stamp = chunk.stat().st_mtime_ns
     feats = cached_features(model.model.vision_tower, index, pre, trained / "features", workers=0, progress=False)
+    assert chunk.stat().st_mtime_ns == stamp  # the loaded model's tower finds training's cache valid
     enc = ExampleEncoder(tok, model.config.image_token_id, model.config.image_seq_length)
     grammar = ActionGrammar(tok, model.config.text_config.vocab_size)
     ids = [enc.prompt_ids(r["prompt"]) for r in rows]

@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 from typer.testing import CliRunner
-from vla_factory import TINY, rewrite_action_text, tiny_run, trained  # noqa: F401
+from vla_factory import TINY, rewrite_action_text
 
 from aerialvla.cli import app
 

@@ -6,7 +6,7 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
-from vla_factory import N_FRAMES, TEST_SEEN, TRAJECTORIES, rewrite_action_text, tiny_run  # noqa: F401
+from vla_factory import N_FRAMES, TEST_SEEN, TRAJECTORIES, rewrite_action_text
 
 from aerialvla.mosaic import decode_jpeg_rgb
 from aerialvla.vla.data import (

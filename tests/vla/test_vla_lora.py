@@ -7,7 +7,6 @@ import pytest
 import torch
 from safetensors.torch import load_file
 from transformers import CLIPVisionConfig, LlamaConfig, LlavaConfig, LlavaForConditionalGeneration
-from vla_factory import tiny_run  # noqa: F401
 
 from aerialvla.prompt import build_prompt
 from aerialvla.vla.config import resolve

@@ -10,7 +10,7 @@ import time
 
 import pytest
 from safetensors.torch import load_file
-from vla_factory import TINY, tiny_run  # noqa: F401
+from vla_factory import TINY
 
 pytestmark = pytest.mark.slow
 

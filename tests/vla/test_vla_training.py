@@ -4,7 +4,7 @@ import shutil
 
 import pytest
 from safetensors.torch import load_file
-from vla_factory import tiny_config, tiny_run, trained  # noqa: F401
+from vla_factory import tiny_config
 
 from aerialvla.vla import training
 from aerialvla.vla.training import TrainingRunError, lr_factor, train
