@@ -276,7 +276,7 @@ TRAIN_EPISODES_PER_MAP = 96
 def _benchmark_training_run(workers: int, progress: bool) -> Path:
     """`make train`'s data: the benchmark profile's training episodes, recorded once into
     data/benchmark/train/ (TRAIN_SEED, train split only), curated with the default preset into
-    runs/benchmark-train/ (completed stages are skipped)."""
+    runs/benchmark-train/ (completed stages are skipped), its data card in that folder."""
     from aerialvla.sim.simulate import BENCHMARK_PROFILE, TRAIN_SEED
     from aerialvla.sim.simulate import simulate as run_simulation
     from pipeline.run import run_pipeline
@@ -289,7 +289,10 @@ def _benchmark_training_run(workers: int, progress: bool) -> Path:
     ctx, header = _context(DEFAULT_TRAIN_DATA, DEFAULT_TRAIN_RUN, None, None, None, None, progress)
     typer.echo(f"curating {DEFAULT_TRAIN_DATA} -> {DEFAULT_TRAIN_RUN} (preset {ctx.config['preset']})", err=True)
     run_pipeline(STAGES, ctx, workers=workers, progress=progress, header=header, on_stage=_print_stage)
-    _write_cards(ctx.out_dir, DEFAULT_CARDS / DEFAULT_TRAIN_RUN.name)
+    # The card beside the run only: a machine-made recording, not one of the project's data cards.
+    from aerialvla.datacard import write_data_card
+
+    write_data_card(ctx.out_dir, ctx.out_dir)
     return DEFAULT_TRAIN_RUN
 
 
