@@ -120,6 +120,13 @@ class CheckpointPolicy(Policy):
         self.grammar = ActionGrammar(tokenizer, model.config.text_config.vocab_size)
         self.cached = uses_cached_features(model)
         self.device = next(model.parameters()).device
+        self._features = None
+        if self.cached and self.device.type == "cpu":
+            from aerialvla.vla.model import torch_threads
+            from aerialvla.vla.tower import traced_features
+
+            with torch_threads(self.threads):
+                self._features = traced_features(model.model.vision_tower)
 
     @torch.inference_mode()
     def act(self, observation: Observation) -> str:
@@ -130,7 +137,9 @@ class CheckpointPolicy(Policy):
             rgb = self.preprocess.resize(observation.image_rgb())
             pixels = self.preprocess.normalize(rgb[None]).to(self.device, tower_dtype(self.model))
             if self.cached:
-                images = image_inputs(self.model, features=self.model.model.vision_tower.backbone_features(pixels))
+                tower = self._features if self._features is not None else self.model.model.vision_tower.backbone_features
+                features = tower(pixels)
+                images = image_inputs(self.model, features=features)
             else:
                 images = image_inputs(self.model, pixel_values=pixels)
             prompt = self.encoder.prompt_ids(observation.prompt)

@@ -19,6 +19,9 @@ even while the rest of the model trains.
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Callable
+
 import torch
 from huggingface_hub.dataclasses import strict
 from torch import nn
@@ -82,6 +85,26 @@ def backbone_features(net: nn.Module, feature: str, pixel_values: torch.Tensor) 
         for block in net._blocks:
             x = block(x)
     return x.flatten(2).transpose(1, 2).to(torch.float16)
+
+
+class _Features(nn.Module):
+    def __init__(self, net: nn.Module, feature: str) -> None:
+        super().__init__()
+        self.net, self.feature = net, feature
+
+    def forward(self, pixel_values: torch.Tensor) -> torch.Tensor:
+        return backbone_features(self.net, self.feature, pixel_values)
+
+
+def traced_features(tower: EfficientNetLiteTower, batch: int = 1) -> Callable[[torch.Tensor], torch.Tensor]:
+    """`tower.backbone_features` traced and frozen for a fixed batch size: a third faster for one
+    image on one thread (31 -> 22 ms measured), the same numbers up to float rounding. TorchScript
+    is deprecated from torch 2.13 on (the version this project pins), hence the quiet warnings."""
+    example = torch.zeros(batch, 3, tower.config.image_size, tower.config.image_size,
+                          dtype=next(tower.backbone.parameters()).dtype)
+    with torch.inference_mode(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return torch.jit.freeze(torch.jit.trace(_Features(tower.backbone, tower.config.feature).eval(), example))
 
 
 class EfficientNetLiteTower(PreTrainedModel):

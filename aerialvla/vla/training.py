@@ -103,6 +103,8 @@ def _claim(out: Path, identity: dict[str, Any], *, resume: bool, force: bool) ->
     """The run record already in `out` to continue (None: start fresh). Refuses, unless `force`,
     an out folder holding anything but this run."""
     record_path = out / RUN_FILE
+    if out.exists() and not out.is_dir():
+        raise TrainingRunError(f"--out {out} is a file, not a folder")
     if force:
         if out.exists():
             shutil.rmtree(out)

@@ -84,6 +84,9 @@ def test_out_folder_rules(trained, tiny_run, tmp_path):
     with pytest.raises(TrainingRunError, match="holds files that are not a training run"):
         train(tiny_config(), [tiny_run], other, progress=False)
     assert (other / "notes.txt").read_text() == "mine"  # nothing lost
+    with pytest.raises(TrainingRunError, match="is a file, not a folder"):
+        train(tiny_config(), [tiny_run], other / "notes.txt", progress=False, force=True)
+    assert (other / "notes.txt").read_text() == "mine"
 
 
 def test_minutes_become_a_recorded_step_count(tiny_run, tmp_path):
