@@ -119,7 +119,7 @@ def render(record: Mapping[str, Any], meta: Mapping[str, Any], metrics: list[dic
     for name, group in meta["validation"].items():
         lines += [f"### {name}: {group['frames']} frames, {group['trajectories']} trajectories", "", validation_tables(group), ""]
     lines += ["## Not shown here", "",
-              "Held-out accuracy is a proxy: the closed-loop success rate (`make eval`) is the test.", "",
+              "Held-out accuracy is a proxy: the closed-loop success rate is the test.", "",
               "## Config", "", "```json", json.dumps(cfg, indent=2, sort_keys=True), "```", ""]
     return "\n".join(lines)
 

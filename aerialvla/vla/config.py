@@ -5,8 +5,6 @@ overrides from a TOML or JSON file and the command line, and the identity a resu
 from __future__ import annotations
 
 import dataclasses
-import json
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,14 +119,10 @@ FIELDS = {f.name for f in dataclasses.fields(TrainConfig)}
 
 
 def load_config_file(path: Path) -> dict[str, Any]:
-    try:
-        text = Path(path).read_text()
-    except OSError as e:
-        raise ConfigError(f"cannot read config {path}: {e.strerror}") from None
-    try:
-        data = tomllib.loads(text) if Path(path).suffix == ".toml" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
-        raise ConfigError(f"config {path} does not parse: {e}") from None
+    """A TOML or JSON file read as the curation's config files are; it must hold a table."""
+    from aerialvla.config import load_config_file as read_config
+
+    data = read_config(path)
     if not isinstance(data, dict):
         raise ConfigError(f"config {path} must hold a table of keys")
     return data
