@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 
-.PHONY: setup curate eval test test-all test-lerobot bench clean
+.PHONY: setup curate train eval test test-all test-lerobot bench clean
 
 setup: $(STAMP)
 
@@ -22,6 +22,12 @@ $(STAMP): pyproject.toml
 
 curate: $(STAMP)
 	$(BIN)/aerialvla-data curate
+
+# Records the benchmark's training set once (data/benchmark/train/), curates it
+# (runs/benchmark-train/), trains the compact model into runs/train/ (checkpoint in
+# runs/train/checkpoint/); an interrupted run resumes, a finished one is reported.
+train: $(STAMP)
+	$(BIN)/aerialvla-data train --resume
 
 # Records the embedded evaluation set once (data/benchmark/eval/), flies every baseline and, when
 # `make train` wrote runs/train/checkpoint/, that checkpoint; writes runs/eval/report.md. Unchanged
@@ -64,6 +70,7 @@ bench: $(STAMP)
 	$(BIN)/python scripts/bench_export.py
 	$(BIN)/python scripts/bench_eval_step.py
 	$(BIN)/python scripts/bench_ray.py
+	$(BIN)/python scripts/bench_train.py
 
 clean:
-	rm -rf runs/ data/embedded/ data/benchmark/eval/ build/
+	rm -rf runs/ data/embedded/ data/benchmark/ build/

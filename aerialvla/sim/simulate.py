@@ -374,6 +374,18 @@ def evaluation_recording(out_dir: Path, *, progress: bool = True, workers: int =
                                                       images=False))
 
 
+# `make train`'s set: the seen map styles (the park is the unseen-map test split), indices 0..95 of
+# each, of which the train split is 6 in every 8 (144 episodes; the others are the test indices the
+# evaluation set records with its own seed), drawn from BENCHMARK_PROFILE with TRAIN_SEED.
+TRAIN_EPISODES = {"CityBlocks": 96, "LowTown": 96}
+
+
+def training_recording(out_dir: Path, *, progress: bool = True, workers: int = 2) -> SimulationReport:
+    """The seeded training set `make train` curates and trains on (simulated on first use, reused after)."""
+    return cached_recording(out_dir, lambda: simulate(out_dir, tuple(TRAIN_EPISODES), TRAIN_EPISODES, TRAIN_SEED, workers,
+                                                      progress, profile=BENCHMARK_PROFILE, splits=("train",)))
+
+
 def default_recording(out_dir: Path, *, progress: bool = True, workers: int = 2) -> Path:
     """The fixed seeded recording `make curate` uses with no arguments: the three default maps,
     DEFAULT_EPISODES short episodes each (QUICK_PROFILE). Simulated on first use, reused after."""
