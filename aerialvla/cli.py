@@ -398,7 +398,7 @@ def _benchmark_training_run(workers: int, progress: bool) -> Path:
     ctx, header = _context(DEFAULT_TRAIN_DATA, DEFAULT_TRAIN_RUN, None, None, None, None, None, progress)
     typer.echo(f"curating {DEFAULT_TRAIN_DATA} -> {DEFAULT_TRAIN_RUN} (preset {ctx.config['preset']})", err=True)
     run_pipeline(all_stages(), ctx, workers=workers, progress=progress, header=header, on_stage=_print_stage)
-    _write_cards(ctx.out_dir, DEFAULT_CARDS / ctx.config["name"])
+    _write_cards(ctx.out_dir, DEFAULT_CARDS / DEFAULT_TRAIN_RUN.name)
     return DEFAULT_TRAIN_RUN
 
 

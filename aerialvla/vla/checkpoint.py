@@ -114,7 +114,9 @@ class CheckpointPolicy(Policy):
         from aerialvla.vla.tokenizer import ExampleEncoder
 
         self.folder, self.meta = Path(folder), meta
-        self.name = f"checkpoint:{self.folder.name}"
+        # a training run's checkpoint/ is named after its run folder (runs/train/checkpoint -> checkpoint:train)
+        named = self.folder.resolve().parent if self.folder.name == "checkpoint" else self.folder
+        self.name = f"checkpoint:{named.name}"
         self.model, self.tokenizer, self.preprocess = model, tokenizer, preprocess
         self.encoder = ExampleEncoder(tokenizer, model.config.image_token_id, model.config.image_seq_length)
         self.grammar = ActionGrammar(tokenizer, model.config.text_config.vocab_size)

@@ -36,7 +36,7 @@ def test_missing_foreign_and_other_preset_checkpoints_are_refused_in_one_line(tr
 
 def test_policy_flies_real_shard_rows_with_parseable_text_as_training_decoded_them(trained, tiny_run):
     policy = load_policy(str(trained / "checkpoint"))
-    assert policy.name == "checkpoint:checkpoint" and not policy.privileged
+    assert policy.name == "checkpoint:out" and not policy.privileged
     d = policy.describe()
     assert d["kind"] == "compact" and d["preset"] == "paper" and d["steps"] >= 1
     shard = tiny_run / "shards/parquet/test_seen/shard-00000.parquet"
