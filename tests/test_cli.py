@@ -11,6 +11,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from cli_errors import one_error_line
 from factory import write_trajectory
 from typer.testing import CliRunner
 
@@ -40,16 +41,6 @@ def curated(tmp_path_factory) -> dict:
     cfg.write_text(json.dumps(CONFIG))
     result = invoke("curate", "--source", src, "--out", out, "--config", cfg, "--card-dir", cards, "--workers", "1", "--quiet")
     return {"base": base, "src": src, "out": out, "cards": cards, "cfg": cfg, "result": result}
-
-
-def one_error_line(result, *needles: str) -> str:
-    assert result.exit_code == 2, result.output
-    assert "Traceback" not in result.output
-    lines = result.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
-    for n in needles:
-        assert n in lines[0], lines[0]
-    return lines[0]
 
 
 def test_curate_exits_0_and_prints_the_totals(curated) -> None:

@@ -22,8 +22,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from cli_errors import one_error_line
 from ray_cluster import ray_cluster  # noqa: F401 - the session's Ray
-from test_cli import CONFIG, dataset, invoke, one_error_line
+from test_cli import CONFIG, dataset, invoke
 
 CLI = Path(sys.executable).with_name("aerialvla-data")
 RAY = Path(sys.executable).with_name("ray")

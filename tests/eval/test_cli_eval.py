@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from cli_errors import one_error_line
 from factory import write_trajectory
 from rerun.chunk import RrdReader
 from typer.testing import CliRunner
@@ -24,16 +25,6 @@ WIDE = {"COLUMNS": "250", "TERM": "dumb", "NO_COLOR": "1"}
 
 def invoke(*args):
     return CliRunner().invoke(app, ["eval", *[str(a) for a in args]], env=WIDE)
-
-
-def one_error_line(result, *needles: str) -> str:
-    assert result.exit_code == 2, result.output
-    assert "Traceback" not in result.output
-    lines = result.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
-    for n in needles:
-        assert n in lines[0], lines[0]
-    return lines[0]
 
 
 def free_port() -> int:
