@@ -198,6 +198,7 @@ def main() -> None:
     ap.add_argument("--checkpoint", type=Path, help="a trained checkpoint folder for the latency figure")
     args = ap.parse_args()
     from aerialvla.config import resolve as curation_config
+    from aerialvla.run_manifest import header
     from aerialvla.sim.simulate import default_recording
     from pipeline.run import run_pipeline
     from pipeline.stage import RunContext
@@ -207,8 +208,11 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="aerialvla-bench-train-"))
     try:
         run = tmp / "run"
-        cfg = curation_config({}) | {"name": "embedded", "inputs": {}}
-        run_pipeline(all_stages(), RunContext(run, source.resolve(), cfg), workers=args.workers, progress=False)
+        cfg = curation_config({}) | {"name": "embedded"}
+        hdr = header(name="embedded", source="data/embedded", license=cfg["dataset"]["license"], splits=None,
+                     spawn_areas=None, config=cfg)  # a typed manifest: training opens only valid runs
+        run_pipeline(all_stages(), RunContext(run, source.resolve(), cfg), workers=args.workers, progress=False,
+                     header=hdr)
         print(f"{os.cpu_count()} cores; machine load average {os.getloadavg()[0]:.1f} at the start")
         bench_loader(run, source, args.workers)
         bench_features(run, args.workers, tmp / "features")
