@@ -524,10 +524,13 @@ def eval_command(
     evaluation resumes. Exit 1 when an episode ended in error (simulator lost twice, policy raised)."""
     from aerialvla.eval.client import parse_address
     from aerialvla.eval.runner import evaluate
+    from aerialvla.policy import check_spec
 
     specs = list(policy) if policy else ["random", "fixed", "hint", "expert"] + (
         [str(DEFAULT_CHECKPOINT)] if DEFAULT_CHECKPOINT.is_dir() else [])
     try:
+        for spec in specs:  # before the default source is recorded
+            check_spec(spec)
         address = parse_address(airsim) if airsim else None
         if source is None:
             from aerialvla.sim.simulate import evaluation_recording

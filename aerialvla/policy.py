@@ -93,29 +93,33 @@ class Policy(ABC):
 BASELINES = ("random", "fixed", "hint", "expert")
 
 
-def load_policy(spec: str, *, preset: str = "paper", **options: Any) -> Policy:
-    """`random[:seed]`, `fixed`, `hint`, `expert`, or a checkpoint folder.
-
-    `options` are passed to the baseline's constructor (for example the random baseline's
-    `land_rate`); a checkpoint carries its own configuration."""
-    name, _, arg = spec.partition(":")
-    if name in BASELINES:
-        from aerialvla.eval.baselines import make_baseline
-
-        return make_baseline(name, arg or None, preset=preset, **options)
+def check_spec(spec: str) -> None:
+    """Refuse a spec that names neither a baseline nor an existing folder: cheap, so a command can
+    check its specs before it records or flies anything."""
+    if spec.partition(":")[0] in BASELINES:
+        return
     path = Path(spec)
     if path.is_dir():
-        try:
-            from aerialvla.vla.checkpoint import load_checkpoint_policy
-        except ModuleNotFoundError as e:
-            if e.name not in ("aerialvla.vla", "aerialvla.vla.checkpoint"):
-                raise
-            raise CheckpointError(f"{spec}: this installation has no checkpoint loader (aerialvla.vla.checkpoint, "
-                                  "written with training); evaluate a baseline instead") from None
-        return load_checkpoint_policy(path, preset=preset)
+        return
     if path.exists():
         raise CheckpointError(f"{spec} is a file, not a checkpoint folder")
     if "/" in spec or spec.startswith("."):
         raise CheckpointError(f"checkpoint folder {spec} does not exist")
     raise PolicySpecError(f"unknown policy {spec!r}: give one of {', '.join(BASELINES)} (random:SEED for a seed) "
                           "or a checkpoint folder written by `aerialvla-data train`")
+
+
+def load_policy(spec: str, *, preset: str = "paper", **options: Any) -> Policy:
+    """`random[:seed]`, `fixed`, `hint`, `expert`, or a checkpoint folder.
+
+    `options` are passed to the baseline's constructor (for example the random baseline's
+    `land_rate`); a checkpoint carries its own configuration."""
+    check_spec(spec)
+    name, _, arg = spec.partition(":")
+    if name in BASELINES:
+        from aerialvla.eval.baselines import make_baseline
+
+        return make_baseline(name, arg or None, preset=preset, **options)
+    from aerialvla.vla.checkpoint import load_checkpoint_policy
+
+    return load_checkpoint_policy(Path(spec), preset=preset)

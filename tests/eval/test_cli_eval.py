@@ -48,6 +48,12 @@ def test_bad_arguments(tiny_source: Path, tmp_path: Path, args, needles):
     assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("results/*"))
 
 
+def test_a_bad_policy_is_refused_before_the_default_set_is_recorded(tmp_path: Path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    one_error_line(invoke("--policy", "walk", "--quiet"), "unknown policy 'walk'")
+    assert not (tmp_path / "data").exists() and not (tmp_path / "runs").exists()
+
+
 def test_a_folder_that_is_not_a_checkpoint(tiny_source: Path, tmp_path: Path):
     (tmp_path / "ckpt").mkdir()
     one_error_line(invoke("--source", tiny_source, "--out", tmp_path / "out", "--policy", tmp_path / "ckpt", "--quiet"),
