@@ -16,6 +16,7 @@ import typer
 
 from aerialvla import __version__
 from aerialvla.errors import AerialVLAError
+from pipeline.executors import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_RETRIES  # constants: Ray is imported only when used
 from stages import STAGE_ORDER  # names only: the stage modules are imported when a command runs
 
 app = typer.Typer(
@@ -176,8 +177,8 @@ def curate(
     workers: CurateWorkersOpt = None, splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
     license: LicenseOpt = None,
     card_dir: Annotated[Path, typer.Option("--card-dir", help="Where the data card goes (one folder per dataset).")] = DEFAULT_CARDS,
-    executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = 3,
-    ray_timeout: RayTimeoutOpt = 30.0, ray_root: RayRootOpt = None, quiet: QuietOpt = False,
+    executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = DEFAULT_RETRIES,
+    ray_timeout: RayTimeoutOpt = DEFAULT_CONNECT_TIMEOUT_S, ray_root: RayRootOpt = None, quiet: QuietOpt = False,
 ) -> None:
     """Curate a dataset: every stage, then the ledger, the manifest and the data card.
 
@@ -227,8 +228,8 @@ def _make_stage_command(name: str) -> None:
     def command(
         source: SourceOpt = None, out: OutOpt = None, config: ConfigOpt = None, preset: PresetOpt = None,
         workers: CurateWorkersOpt = None, splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
-        executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = 3,
-        ray_timeout: RayTimeoutOpt = 30.0, ray_root: RayRootOpt = None, quiet: QuietOpt = False,
+        executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = DEFAULT_RETRIES,
+        ray_timeout: RayTimeoutOpt = DEFAULT_CONNECT_TIMEOUT_S, ray_root: RayRootOpt = None, quiet: QuietOpt = False,
     ) -> None:
         from pipeline.run import run_pipeline
         from stages import all_stages
@@ -327,12 +328,13 @@ def export_lerobot(
                                            "would pass this many MiB (LeRobot's default 100).")] = 100.0,
     quiet: QuietOpt = False,
 ) -> None:
-    """Export a run as a LeRobot v3.0 dataset: one episode per trajectory at 2 fps.
+    """Export a run as a LeRobot v3.0 dataset: one episode per trajectory, at one frame per image
+    step (fps from the run's config: 2 with the layout's 0.1 s log period).
 
     Features: the mosaic (an image), `observation.state` (x, y, z, yaw), `action` (dx, dz, dpsi),
     `label.bins`, `label.text`, `label.land`, `label.evasion`, `source.frame` (the log tick); the task
     is the prompt's instruction and description. `frame_index` counts exported frames, so frames the
-    curation dropped leave no gap; `timestamp` = frame_index / 2."""
+    curation dropped leave no gap; `timestamp` = frame_index / fps."""
     from aerialvla.export.lerobot import export_lerobot as write_export
 
     target = out or run / ("lerobot" if not split else "lerobot-" + "-".join(split))
@@ -458,7 +460,7 @@ def train(
         runs = run or [_benchmark_training_run(workers, not quiet)]
         report = run_training(cfg, runs, out, resume=resume, force=force, progress=not quiet,
                               log=lambda m: typer.echo(m, err=True))
-    except AerialVLAError as e:
+    except _run_errors() as e:  # without --run the benchmark training set is curated first
         fail(str(e))
     if report.up_to_date:
         typer.echo(f"{out} already holds this finished run ({report.steps} steps): checkpoint {out / 'checkpoint'} "
@@ -524,9 +526,9 @@ def eval_command(
     evaluation resumes. Exit 1 when an episode ended in error (simulator lost twice, policy raised)."""
     from aerialvla.eval.client import parse_address
     from aerialvla.eval.runner import evaluate
-    from aerialvla.policy import check_spec
+    from aerialvla.policy import BASELINES, check_spec
 
-    specs = list(policy) if policy else ["random", "fixed", "hint", "expert"] + (
+    specs = list(policy) if policy else list(BASELINES) + (
         [str(DEFAULT_CHECKPOINT)] if DEFAULT_CHECKPOINT.is_dir() else [])
     try:
         for spec in specs:  # before the default source is recorded

@@ -28,6 +28,7 @@ from aerialvla.hints import HINTS
 from aerialvla.run_manifest import RunManifest
 from aerialvla.shard_schema import SHARD_SCHEMA
 from pipeline.atomic import write_bytes_atomic
+from pipeline.run import LEDGER_FILE
 
 PLOT_DIR = "plots"
 # Hugging Face's size_categories buckets, by upper bound (exclusive).
@@ -85,8 +86,8 @@ def write_data_card(run_dir: Path, card_dir: Path) -> Path:
     run_dir, card_dir = Path(run_dir), Path(card_dir)
     run = _Run(
         manifest=RunManifest.load(run_dir),
-        ledger=pl.read_parquet(run_dir / "ledger.parquet"),
-        trajectories=pl.read_parquet(run_dir / "trajectories.parquet"),
+        ledger=pl.read_parquet(run_dir / LEDGER_FILE),
+        trajectories=pl.read_parquet(run_dir / "trajectories.parquet"),  # stages.ingest's TRAJECTORIES_FILE
     )
     plots = {
         "hints.png": _plot_hints(run),

@@ -79,7 +79,7 @@ def euler_of(q: ArrayLike) -> tuple[float, float, float]:
 def yaw_of(q: ArrayLike) -> float:
     """The yaw of `euler_of(q)`, in scalar arithmetic (the ingest takes one per log tick)."""
     x, y, z, w = map(float, q)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
+    n = quat_norm((x, y, z, w))
     if not math.isfinite(n) or n == 0.0:
         raise ValueError(f"cannot normalise quaternion {[x, y, z, w]}")
     x, y, z, w = x / n, y / n, z / n, w / n

@@ -16,9 +16,9 @@ from typing import Any
 
 from aerialvla import __version__
 from aerialvla.errors import ManifestError
+from pipeline.run import MANIFEST_FILE  # the engine's name (re-exported: readers import it from here)
 
 RUN_MANIFEST_VERSION = 2
-MANIFEST_FILE = "manifest.json"
 TOOLKIT_NAME = "aerialvla-data"
 
 

@@ -436,6 +436,12 @@ def _floats(v: Any, n: int, what: str) -> tuple[float, ...]:
 
 def read_mark_target(traj_dir: Path) -> tuple[str, tuple[float, float, float]]:
     """(object_name, target position) from mark.json; LayoutError when missing or unusable."""
+    _, name, pos = _read_mark(traj_dir)
+    return name, pos
+
+
+def _read_mark(traj_dir: Path) -> tuple[dict[str, Any], str, tuple[float, float, float]]:
+    """mark.json parsed once: (the dict, object_name, target position), validated."""
     path = traj_dir / MARK_FILE
     if not path.is_file():
         raise LayoutError("mark.json is missing")
@@ -450,7 +456,7 @@ def read_mark_target(traj_dir: Path) -> tuple[str, tuple[float, float, float]]:
     if not all(math.isfinite(x) for x in pos):
         raise LayoutError("mark.json target.position is not finite")
     name = mark.get("object_name", "") if isinstance(mark, dict) else ""
-    return str(name), pos  # type: ignore[return-value]
+    return mark, str(name), pos  # type: ignore[return-value]
 
 
 def read_descriptions(traj_dir: Path) -> list[str]:
@@ -497,8 +503,7 @@ def read_scene(traj_dir: Path) -> tuple[SceneObjectSpec, ...] | None:
 
 def read_mark(traj_dir: Path) -> dict[str, Any]:
     """mark.json as a dict (validated like `read_mark_target`)."""
-    read_mark_target(traj_dir)
-    return read_json(traj_dir / MARK_FILE)
+    return _read_mark(traj_dir)[0]
 
 
 def read_log_ticks(traj_dir: Path) -> list[LogTick]:
@@ -625,7 +630,12 @@ class PngHeader:
 def read_png_header(path: Path) -> PngHeader:
     """Size and channels from the IHDR chunk without decoding (cheap validation of every file)."""
     with open(path, "rb") as f:
-        head = f.read(33)
+        return parse_png_header(f.read(33))
+
+
+def parse_png_header(data: bytes) -> PngHeader:
+    """`read_png_header` of PNG bytes already read (only the first 33 are looked at)."""
+    head = data[:33]
     if len(head) == 0:
         raise LayoutError("zero-byte PNG")
     if len(head) < 33 or head[:8] != _PNG_SIG or head[12:16] != b"IHDR":
@@ -699,12 +709,13 @@ def read_depth_counts(traj_dir: Path, root: Path, camera: str, tick: int, *,
     if leaves_root(root, f.path, is_link=f.is_link):
         raise FrameInputError("path_escapes_root", f"{folder.name}/{f.name} resolves outside the source root")
     try:
-        header = read_png_header(f.path)
+        with open(f.path, "rb") as fh:
+            data = fh.read()
+        header = parse_png_header(data)
         if header.channels != 1 or header.bit_depth != 8:
             raise FrameInputError("depth_channels", f"{folder.name}/{f.name} has {header.channels} channel(s) at "
                                                     f"{header.bit_depth} bit, expected 1 at 8")
-        with open(f.path, "rb") as fh:
-            return decode_png(fh.read(), grayscale=True)
+        return decode_png(data, grayscale=True)
     except FrameInputError:
         raise
     except LayoutError as e:

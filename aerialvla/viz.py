@@ -25,6 +25,7 @@ from aerialvla.geometry import body_to_world, quat_from_euler
 from aerialvla.run_manifest import RunManifest
 from aerialvla.traveluav import decode_depth_m, decode_png, depth_dir, is_inside
 from pipeline.atomic import write_atomic
+from pipeline.run import LEDGER_FILE
 from pipeline.hashing import task_id
 from pipeline.parts import part_path, read_parts
 
@@ -75,7 +76,7 @@ def write_recording(run_dir: Path, out_path: Path, *, source_root: Path | None =
     if not source.is_dir():
         raise LayoutError(f"the run's source {source} is not a folder here; give it with --source")
     settings = FilterParams.from_config(manifest.config["geofilter"])
-    ledger = pl.read_parquet(run_dir / "ledger.parquet", columns=_LEDGER_COLUMNS)
+    ledger = pl.read_parquet(run_dir / LEDGER_FILE, columns=_LEDGER_COLUMNS)
     candidates = ledger.filter(pl.col("candidate").fill_null(False)).sort("traj_id", "frame")
     if max_frames is not None:
         candidates = candidates.head(max_frames)

@@ -3,7 +3,8 @@
 Temporary names start with '.' and end with '.tmp', so a reader (or a resumed run) never mistakes
 a half-written file for a finished one; they name the host and the process, so two writers of the
 same file (a task re-run by a cluster while its first attempt still writes) never share one. A
-SIGKILL leaves only a stray temporary file behind, which `remove_stale_temps` clears.
+SIGKILL leaves only a stray temporary file (or a folder being filled, see `publish_folder`) behind,
+which `remove_stale_temps` clears.
 `durable=True` also fsyncs before the rename, so the rename cannot reach the disk before the data
 (power loss); files that can be rebuilt cheaply skip it.
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
 from collections.abc import Callable
 from pathlib import Path
@@ -64,11 +66,34 @@ def write_parquet_atomic(path: Path, df: pl.DataFrame) -> None:
     write_atomic(path, lambda tmp: df.write_parquet(tmp, compression="zstd", statistics=True))
 
 
+def publish_folder(tmp: Path, out: Path) -> None:
+    """Rename the finished folder `tmp` onto `out`: an earlier `out` is first renamed aside (a hidden
+    temporary sibling, which `remove_stale_temps` clears if a kill leaves it) and deleted only once
+    `tmp` is in place."""
+    tmp, out = Path(tmp), Path(out)
+    old = out.parent / f".{out.name}.{os.getpid()}.old{TEMP_SUFFIX}"
+    shutil.rmtree(old, ignore_errors=True)  # a killed publish's leftover under the same name
+    if not out.exists():
+        os.replace(tmp, out)
+        return
+    os.replace(out, old)
+    os.replace(tmp, out)
+    shutil.rmtree(old)
+
+
 def remove_stale_temps(folder: Path) -> int:
-    """Delete temporaries left by a killed run; returns how many."""
+    """Delete temporaries left by a killed run, files and folders (a checkpoint or training state
+    being filled); returns how many."""
     n = 0
     if folder.is_dir():
-        for p in folder.rglob(f".*{TEMP_SUFFIX}"):
-            p.unlink(missing_ok=True)
+        removed: list[Path] = []
+        for p in sorted(folder.rglob(f".*{TEMP_SUFFIX}")):  # a list: the tree changes below
+            if any(r in p.parents for r in removed):
+                continue  # inside a temporary folder already gone
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+                removed.append(p)
+            else:
+                p.unlink(missing_ok=True)
             n += 1
     return n

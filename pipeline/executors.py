@@ -28,6 +28,8 @@ from typing import Any
 
 EXECUTORS = ("local", "ray")
 RAY_INSTALL = "pip install 'aerialvla-data[ray]'"
+DEFAULT_RETRIES = 3  # a distributed executor's attempts after the first (Ray's own default for tasks)
+DEFAULT_CONNECT_TIMEOUT_S = 30.0  # joining a cluster by address
 
 
 class ExecutorError(RuntimeError):
@@ -120,7 +122,8 @@ def check_executor(name: str, address: str | None = None) -> None:
 
 
 def open_executor(name: str, *, workers: int | None = None, preload: Sequence[str] = (), address: str | None = None,
-                  retries: int = 3, connect_timeout_s: float = 30.0, root: str | None = None) -> Executor:
+                  retries: int = DEFAULT_RETRIES, connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
+                  root: str | None = None) -> Executor:
     """The executor called `name`. local: `workers` processes (default 1: inline). ray: Ray tasks on
     the cluster at `address` (default $RAY_ADDRESS, else a Ray started here with `workers` CPUs),
     at most `workers` at once, each retried `retries` times, paths under `root` rebased on the

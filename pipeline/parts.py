@@ -64,9 +64,13 @@ def part_bytes(df: pl.DataFrame) -> bytes:
 
 
 def _read(path: Path, columns: Sequence[str] | None) -> pl.DataFrame:
-    # the bytes, not the path: a part replaced by a rerun must never be read through an old mapping
+    # an open handle, not the path: a part replaced by a rerun must never be read through an old
+    # mapping (a path-keyed one), and the handle lets polars read only the columns asked for. polars
+    # 2.x has no `memory_map` switch: it maps the handle's file for the read and copies out of it, so
+    # the frame keeps no mapping (checked with polars 2.2: no mapping of the part survives the read,
+    # and a frame read before a part was replaced keeps its values)
     with open(path, "rb") as f:
-        return pl.read_ipc(io.BytesIO(f.read()), columns=None if columns is None else list(columns))
+        return pl.read_ipc(f, columns=None if columns is None else list(columns))
 
 
 # ---------------------------------------------------------------- in-memory hand-over within a chain

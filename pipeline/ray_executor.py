@@ -38,13 +38,12 @@ from typing import Any
 
 import ray
 
-from pipeline.executors import Executor, ExecutorError, JobError
+from pipeline.executors import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_RETRIES, Executor, ExecutorError, JobError
 from pipeline.stage import RunContext
 
 # The name Ray gives the tasks (the dashboard's, and the worker's process title while it runs one:
 # "ray::aerialvla-job").
 TASK_NAME = "aerialvla-job"
-DEFAULT_RETRIES = 3  # Ray's own default for tasks
 ROOT_ENV = "AERIALVLA_RAY_ROOT"  # on a worker's node: where it mounts the driver's `root`
 
 
@@ -62,7 +61,8 @@ class RayExecutor(Executor):
     the CPUs it had when it was joined)."""
 
     def __init__(self, *, address: str | None = None, workers: int | None = None, retries: int = DEFAULT_RETRIES,
-                 connect_timeout_s: float = 30.0, root: str | None = None, temp_dir: str | None = None) -> None:
+                 connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S, root: str | None = None,
+                 temp_dir: str | None = None) -> None:
         if retries < 0:
             raise ExecutorError(f"retries must be >= 0, not {retries}")
         address = address or os.environ.get("RAY_ADDRESS") or None

@@ -84,9 +84,8 @@ def _execute(stage: Stage, task: Task, ctx: RunContext, stage_fp: str) -> dict[s
     """Run one task unless its sidecar says it is done; returns the sidecar (its part commits in
     the background: the caller waits with `parts.wait_for_commits`)."""
     fingerprint = stable_hash([stage_fp, task.key, stage.input_fingerprint(task, ctx)])
-    side = parts.read_sidecar(ctx.out_dir, stage.name, task.id)
-    if (side is not None and side.get("fingerprint") == fingerprint
-            and parts.part_complete(ctx.out_dir, stage.name, task.id, side) and _outputs_exist(stage, task, ctx)):
+    side = _complete_sidecar(stage, task, ctx, fingerprint)
+    if side is not None:
         return side | {"skipped": True}
     result = stage.run(task, ctx)
     side = parts.commit_part(ctx.out_dir, stage.name, task.id, result.part, {
@@ -196,7 +195,7 @@ def run_stage(stage: Stage, ctx: RunContext, *, executor: Executor, progress: bo
             and done.get("fingerprint") == plan.fp_hash
             and done.get("input_hash") == _input_hash(stage, ctx, tasks)
             and manifest.get("task_ids") == [t.id for t in tasks]
-            and all(_task_complete(stage, t, ctx) for t in tasks)
+            and all(_complete_sidecar(stage, t, ctx) is not None for t in tasks)
         ):
             return StageReport(stage.name, True, len(tasks), 0, manifest)
         marker.unlink()
@@ -231,9 +230,15 @@ def run_chain(stages: list[Stage], ctx: RunContext, *, executor: Executor, progr
     return [_finish(p, ctx, sides) for p, sides in zip(plans, sidecars)]
 
 
-def _task_complete(stage: Stage, task: Task, ctx: RunContext) -> bool:
+def _complete_sidecar(stage: Stage, task: Task, ctx: RunContext, fingerprint: str | None = None) -> dict[str, Any] | None:
+    """The task's sidecar when it names a complete part (with `fingerprint`, when given) and the
+    task's outputs exist; None otherwise."""
     side = parts.read_sidecar(ctx.out_dir, stage.name, task.id)
-    return side is not None and parts.part_complete(ctx.out_dir, stage.name, task.id, side) and _outputs_exist(stage, task, ctx)
+    if side is None or (fingerprint is not None and side.get("fingerprint") != fingerprint):
+        return None
+    if not (parts.part_complete(ctx.out_dir, stage.name, task.id, side) and _outputs_exist(stage, task, ctx)):
+        return None
+    return side
 
 
 def _input_hash(stage: Stage, ctx: RunContext, tasks: list[Task]) -> str:

@@ -56,9 +56,6 @@ class RunContext:
     def stage_dir(self, stage: str) -> Path:
         return parts.stage_dir(self.out_dir, stage)
 
-    def part_path(self, stage: str, task_id: str) -> Path:
-        return parts.part_path(self.out_dir, stage, task_id)
-
     def read_part(self, stage: str, task_id: str, columns: Sequence[str] | None = None) -> pl.DataFrame:
         return parts.read_part(self.out_dir, stage, task_id, columns)
 

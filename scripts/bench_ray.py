@@ -1,5 +1,6 @@
 """`make bench`: the Ray executor against the local executor, 2 workers each, on the same jobs and
-the same frames. Prints figures; asserts nothing but that both wrote the same shards.
+the same frames. Prints figures, and whether both wrote the same shards; asserts only that the
+trivial jobs' results are right.
 
 Figures:
   start-up / shut-down : making the executor (a local Ray of 2 CPUs, or the local pool, which starts
@@ -109,6 +110,8 @@ def main() -> None:
                     help="trajectories of the two throughput workloads (LARGE a multiple of SMALL)")
     ap.add_argument("--rounds", type=int, default=2)
     args = ap.parse_args()
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
     try:
         import ray  # noqa: F401
     except ImportError:
@@ -125,7 +128,6 @@ def main() -> None:
             _warm(src)
         rows: dict[str, list[tuple[float, ...]]] = {"local": [], "ray": []}
         shards: dict[str, dict[str, str]] = {}
-        frames = (0, 0)
         for r in range(args.rounds):
             for kind in (("local", "ray") if r % 2 == 0 else ("ray", "local")):
                 ex, start = _timed(lambda: _executor(kind, w, str(tmp / "ray")))
@@ -133,9 +135,7 @@ def main() -> None:
                 n1, t1, c1, _ = curate(ex, small, tmp / "out-small")
                 n2, t2, c2, shards[kind] = curate(ex, large, tmp / "out-large")
                 _, stop = _timed(ex.close)
-                frames = (n1, n2)
                 rows[kind].append((start, warm, stop, task, t1, t2, c1, c2))
-        (n1, n2) = frames
         print(f"  workload: bench.py's realistic, {small_n} and {large_n} trajectories ({n1} and {n2} frames)")
         for kind, runs in rows.items():
             for i, (start, warm, stop, task, t1, t2, c1, c2) in enumerate(runs):

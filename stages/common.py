@@ -45,8 +45,6 @@ def by_frame(ctx: RunContext, stage: str, task_id: str, columns: Sequence[str]) 
     return dict(zip(c["frame"], zip(*(c[k] for k in columns))))
 
 
-
-
 def part(rows: list[dict[str, Any]], schema: Mapping[str, pl.DataType]) -> pl.DataFrame:
     """A part table with a fixed schema (an empty part keeps its column types)."""
     full = {"traj_id": pl.String, "frame": pl.Int64, **schema, "status": pl.String, "reason": pl.String, "detail": pl.String}

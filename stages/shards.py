@@ -105,8 +105,8 @@ class ShardsStage(CurationStage):
         return [ctx.out_dir / task.payload[fmt] for fmt in ("parquet", "mcap") if task.payload.get(fmt)]
 
     def input_fingerprint(self, task: Task, ctx: RunContext) -> str:
-        parts = [part_sha256(ctx.out_dir, s, seg[0]) for seg in task.payload["segments"] for s in READS]
-        return stable_hash([parts, dict(task.payload)])
+        hashes = [part_sha256(ctx.out_dir, s, seg[0]) for seg in task.payload["segments"] for s in READS]
+        return stable_hash([hashes, dict(task.payload)])
 
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         p = task.payload

@@ -17,10 +17,9 @@ from typing import Any
 
 import polars as pl
 import pytest
-from factory import test_config
+from factory import run_header, test_config
 
 from aerialvla.config import resolve
-from aerialvla.run_manifest import header
 from aerialvla.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
 from pipeline.run import RunReport, run_pipeline
@@ -34,12 +33,6 @@ def run_config(overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     cfg = resolve(test_config(**dict(overrides or {})))
     cfg["name"] = cfg["name"] or "test"
     return cfg
-
-
-def run_header(src: Path, cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """The manifest header the CLI writes, for a source given by its folder name."""
-    return header(name=cfg["name"], source=src.name, license=cfg["dataset"]["license"], splits=None, spawn_areas=None,
-                  config=cfg)
 
 
 @dataclass
@@ -138,3 +131,5 @@ def make_run(tmp_path: Path) -> Callable[..., Run]:
 # once per session for every module that asks (a fixture imported into each module would be one
 # per module).
 from vla_factory import tiny_run, trained  # noqa: E402,F401
+# The session's one local Ray (tests/ray_cluster.py), likewise shared by every module that asks.
+from ray_cluster import ray_cluster  # noqa: E402,F401

@@ -30,6 +30,10 @@ from pipeline.parts import part_path
 
 EPS = 2 * math.pi / 98 / 0.5  # the paper preset's derived epsilon: one yaw bin per image step
 REGION = [0.25, 0.75, 0.0, 1.0]
+RUN_FINGERPRINT = "abc123def4567890"
+# each stage's own code fingerprint, none the run's: a card printing the run's on every row fails
+STAGE_FINGERPRINTS = {"ingest": "1111aaaa2222bbbb", "mosaic": "3333cccc4444dddd", "hints": "5555eeee6666ffff",
+                      "geofilter": "7777000088881111", "binning": "9999222200003333", "shards": "aaaa4444bbbb5555"}
 TRAJ_A, TRAJ_B, TRAJ_C = "TestMap/aaaa-1111", "TestMap/bbbb-2222", "OtherMap/cccc-3333"
 
 # (traj_id, frame, status, stage, reason, detail, bearing_deg, hint, yaw_rate, candidate, side, min_depth, evasion)
@@ -200,10 +204,10 @@ def make_run(root: Path) -> Path:
 
     config = resolve({"name": "TravelUAV-test", "dataset": {"license": "cc-by-4.0"}, "geofilter": {"region": REGION}})
 
-    def stage(n_in: int, kept_n: int, dropped: dict[str, int] | None = None,
+    def stage(name: str, n_in: int, kept_n: int, dropped: dict[str, int] | None = None,
               quarantined: dict[str, int] | None = None) -> dict[str, Any]:
         return {"counts": {"in": n_in, "kept": kept_n, "dropped": dropped or {}, "quarantined": quarantined or {}},
-                "config_hash": "c0ffee", "input_hash": "f00d", "code_fingerprint": "abc123def4567890"}
+                "config_hash": "c0ffee", "input_hash": "f00d", "code_fingerprint": STAGE_FINGERPRINTS[name]}
 
     bins = {ax: [0] * 99 for ax in ("dx", "dz", "dpsi")}
     bins["dx"][19], bins["dx"][0] = 10, 3
@@ -211,18 +215,18 @@ def make_run(root: Path) -> Path:
     bins["dpsi"][49], bins["dpsi"][52], bins["dpsi"][45] = 11, 1, 1
     manifest = {
         "manifest_version": 2,
-        "toolkit": {"name": "aerialvla-data", "version": "0.1.0"}, "code_fingerprint": "abc123def4567890",
+        "toolkit": {"name": "aerialvla-data", "version": "0.1.0"}, "code_fingerprint": RUN_FINGERPRINT,
         "dataset": {"name": "TravelUAV-test", "source": "source", "license": "cc-by-4.0", "splits": None,
                     "spawn_areas": None},
         "stage_order": ["ingest", "mosaic", "hints", "geofilter", "binning", "shards"],
         "preset": "paper", "config": config, "config_hash": "9f86d081884c7d65",
         "stages": {
-            "ingest": stage(18, 16, quarantined={"log_missing": 2}),
-            "mosaic": stage(16, 15, quarantined={"decode_failed": 1}),
-            "hints": stage(15, 15),
-            "geofilter": stage(15, 13, dropped={"lateral_clear": 2}),
-            "binning": stage(13, 13),
-            "shards": stage(13, 13),
+            "ingest": stage("ingest", 18, 16, quarantined={"log_missing": 2}),
+            "mosaic": stage("mosaic", 16, 15, quarantined={"decode_failed": 1}),
+            "hints": stage("hints", 15, 15),
+            "geofilter": stage("geofilter", 15, 13, dropped={"lateral_clear": 2}),
+            "binning": stage("binning", 13, 13),
+            "shards": stage("shards", 13, 13),
         },
         "totals": {"in": 18, "kept": 13, "dropped": 2, "quarantined": 3, "trajectories": 3},
         "trajectories": {"found": 3, "kept": 2, "quarantined": 1},

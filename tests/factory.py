@@ -7,13 +7,15 @@ zero); where the target sits and how far the side views see decide what the filt
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from aerialvla import traveluav as tu
 from aerialvla.geometry import quat_from_euler
+from aerialvla.run_manifest import header
 
 SIZE = 64  # small views keep tests fast; the ingest is configured to expect this size
 
@@ -71,3 +73,9 @@ def test_config(**overrides: object) -> dict:
     for k, v in overrides.items():
         cfg[k] = {**cfg.get(k, {}), **v} if isinstance(v, dict) else v
     return cfg
+
+
+def run_header(src: Path, cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The manifest header the CLI writes, for a source given by its folder name."""
+    return header(name=cfg["name"], source=src.name, license=cfg["dataset"]["license"], splits=None, spawn_areas=None,
+                  config=cfg)

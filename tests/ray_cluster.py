@@ -3,8 +3,8 @@ temporary and log folders in a short folder of its own under /tmp (Ray's socket 
 107 bytes), removed with the cluster at the end. Its workers find the test helper modules (the
 stages the tests run) through PYTHONPATH, as a cluster's workers find the installed toolkit, and
 mount the "shared filesystem" `SharedRoot.here` (a folder) at `SharedRoot.workers` (a symbolic link
-to it), as a node exporting AERIALVLA_RAY_ROOT would. Test modules import the fixture by name; each
-import is a fixture of its own to pytest, so the first to run starts the Ray and the others share it."""
+to it), as a node exporting AERIALVLA_RAY_ROOT would. tests/conftest.py imports the fixture, so
+there is one for the session (imported into each test module, it would be one per module)."""
 
 from __future__ import annotations
 
@@ -24,18 +24,10 @@ class SharedRoot:
     workers: Path  # where the session's Ray workers are told to find it
 
 
-_started: SharedRoot | None = None
-
-
 @pytest.fixture(scope="session")
 def ray_cluster() -> Iterator[SharedRoot]:
-    global _started
     pytest.importorskip("ray")
     from pipeline.ray_executor import ROOT_ENV, RayExecutor
-
-    if _started is not None:
-        yield _started
-        return
 
     tests = Path(__file__).resolve().parent
     temp = tempfile.mkdtemp(prefix="avray-", dir="/tmp")
@@ -54,10 +46,8 @@ def ray_cluster() -> Iterator[SharedRoot]:
                 del os.environ[k]
             else:
                 os.environ[k] = v
-    _started = shared
     try:
         yield shared  # executors made meanwhile join this Ray
     finally:
         owner.close()
         shutil.rmtree(temp, ignore_errors=True)
-        _started = None

@@ -23,7 +23,6 @@ from pathlib import Path
 
 import pytest
 from cli_errors import one_error_line
-from ray_cluster import ray_cluster  # noqa: F401 - the session's Ray
 from test_cli import CONFIG, dataset, invoke
 
 CLI = Path(sys.executable).with_name("aerialvla-data")
@@ -114,19 +113,12 @@ def _curate_subprocess(source: dict[str, Path], out: Path, *extra: str, env: dic
     return done, time.monotonic() - start
 
 
-def _one_line(done: subprocess.CompletedProcess) -> str:
-    assert done.returncode == 2, done.stderr
-    lines = done.stderr.splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), done.stderr
-    return lines[0]
-
-
 @pytest.mark.ray
 def test_nothing_listening_at_the_ray_address_fails_at_once(source, tmp_path: Path) -> None:
     pytest.importorskip("ray")
     port = _free_port()
     done, took = _curate_subprocess(source, tmp_path / "out", "--executor", "ray", "--ray-address", f"127.0.0.1:{port}")
-    assert _one_line(done) == f"error: no Ray cluster at 127.0.0.1:{port}: Connection refused"
+    assert one_error_line(done) == f"error: no Ray cluster at 127.0.0.1:{port}: Connection refused"
     assert took < 20  # interpreter start-up and imports; the refusal itself is immediate
 
 
@@ -162,7 +154,7 @@ def test_a_ray_address_that_never_answers_fails_after_the_timeout(source, tmp_pa
     pytest.importorskip("ray")
     done, took = _curate_subprocess(source, tmp_path / "out", "--executor", "ray", "--ray-address",
                                     f"127.0.0.1:{silent_listener}", "--ray-timeout", "2")
-    assert _one_line(done) == f"error: no Ray cluster answered at 127.0.0.1:{silent_listener} within 2 s"
+    assert one_error_line(done) == f"error: no Ray cluster answered at 127.0.0.1:{silent_listener} within 2 s"
     assert 2 <= took < 30
     assert not (tmp_path / "out" / "stages").exists()  # nothing ran
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from aerialvla.datacard import size_category, write_data_card
-from conftest_audit import EPS, make_run
+from conftest_audit import EPS, RUN_FINGERPRINT, STAGE_FINGERPRINTS, make_run
 
 yaml = pytest.importorskip("yaml")  # pyyaml comes with huggingface_hub; it parses the card as the Hub does
 
@@ -108,8 +108,9 @@ def test_config_and_versions(card: Path, run: Path) -> None:
     text = _text(card)
     manifest = json.loads((run / "manifest.json").read_text())
     assert "```json\n" + json.dumps(manifest["config"], indent=2, sort_keys=True) + "\n```" in text
-    assert "| code fingerprint | `abc123def4567890` |" in text
-    assert "| ingest | `abc123def4567890` |" in text  # per-stage code fingerprints
+    assert f"| code fingerprint | `{RUN_FINGERPRINT}` |" in text
+    for stage, fingerprint in STAGE_FINGERPRINTS.items():  # per-stage code fingerprints, each its own
+        assert f"| {stage} | `{fingerprint}` |" in text
     assert "| toolkit | aerialvla-data 0.1.0 |" in text
     assert f"| source | `{manifest['dataset']['source']}` |" in text
 

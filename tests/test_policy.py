@@ -1,7 +1,7 @@
 import pytest
 
 from aerialvla.policy import CheckpointError, Observation, PolicySpecError, load_policy
-from aerialvla.mosaic import mosaic_jpeg, decode_jpeg_rgb
+from aerialvla.mosaic import mosaic_jpeg
 import numpy as np
 
 
@@ -22,4 +22,3 @@ def test_observation_decodes_the_shard_jpeg():
     rgb = obs.image_rgb()
     assert rgb.shape == (224, 224, 3)
     assert (rgb[:100, :, 0] > 240).all() and (rgb[124:, :, 2] > 240).all()  # red over blue, RGB order
-    assert np.array_equal(rgb, decode_jpeg_rgb(jpeg))

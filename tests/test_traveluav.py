@@ -85,11 +85,12 @@ def test_scene_file_round_trip_and_its_absence(tmp_path) -> None:
 
 
 def test_spawn_objects_as_the_benchmark_reads_the_table(tmp_path) -> None:
-    row = [10, 20, -1, 12, 22, 0, 0, 0, 90, 11.0, 21.0, -0.5, 0.5, 0.1, 0.2, 0.3, "SM_Car", 2.0]
+    # the object stands away from the point box min + (1, 1, 0.5), so key and position tell apart
+    row = [10, 20, -1, 12, 22, 0, 0, 0, 90, 11.5, 20.75, -0.25, 0.5, 0.1, 0.2, 0.3, "SM_Car", 2.0]
     (tmp_path / "t.json").write_text(json.dumps({"MapA": [row, [1, 2, 3]], "MapB": []}))
     [area] = tu.read_spawn_objects(tmp_path / "t.json")["MapA"]  # the 3-field entry is skipped, as the benchmark skips it
     assert area.key == (11.0, 21.0, -0.5)  # box min + (1, 1, 0.5), not the object position
-    assert area.position == (11.0, 21.0, -0.5) and area.orientation == (0.1, 0.2, 0.3, 0.5)  # w x y z -> x y z w
+    assert area.position == (11.5, 20.75, -0.25) and area.orientation == (0.1, 0.2, 0.3, 0.5)  # w x y z -> x y z w
     assert (area.asset, area.scale) == ("SM_Car", 2.0)
     bad = list(row)
     bad[16] = 7

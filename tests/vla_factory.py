@@ -6,7 +6,6 @@ whose runs take seconds."""
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +60,7 @@ def rewrite_action_text(run: Path, shard: str, row: int, text: str) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from pipeline.hashing import sha256_file
+    from pipeline.hashing import file_record
 
     path = run / shard
     table = pq.read_table(path)
@@ -72,13 +71,8 @@ def rewrite_action_text(run: Path, shard: str, row: int, text: str) -> None:
     manifest = json.loads((run / "manifest.json").read_text())
     for rec in manifest["shards"]:
         if rec["path"] == shard:
-            rec["sha256"], rec["bytes"] = sha256_file(path), path.stat().st_size
+            rec.update(file_record(path, run))  # the same path, the new sha256 and size
     (run / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
-
-
-def turning_yaw_bin(yaw_rate: float) -> int:
-    """The paper preset's dpsi bin for `yaw_rate` over one 0.5 s image step."""
-    return int(math.floor((yaw_rate * 0.5 + math.pi) / (2 * math.pi) * 98))
 
 
 def tiny_config(**overrides: Any) -> Any:

@@ -5,7 +5,7 @@ decoded exactly as a trained policy's output is, and each is seeded: the same ep
 the same actions.
 
 - random: uniform bins on every axis (the whole preset range), LAND at the demonstrations' LAND
-  rate (`episodes.land_rate`, passed by the evaluation; DEFAULT_LAND_RATE without it).
+  rate (`episodes.land_rate`, passed by the evaluation; `default_land_rate` without it).
 - fixed: always FIXED_BINS, forward 2.96 m and 0.51 m up per step (a straight climb-out: level
   flight from a start on the ground would only skim the ground); never lands.
 - hint: no vision, no pose. Climbs HINT_CLIMB_STEPS steps of 5 m (10 m up) turning towards the
@@ -22,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from aerialvla.actions import action_text, preset as action_space, quantize
+from aerialvla.actions import PRESETS, action_text, preset as action_space, quantize, zero_bins
 from aerialvla.policy import Episode, Observation, Policy, PolicySpecError
 
-LAND = "00 49 49 LAND"
+LAND = action_text(zero_bins(PRESETS["paper"]), True)  # "00 49 49 LAND": the zero action has these bins in every preset
 # The paper's corpus: 420k image frames from 7,922 trajectories, one LAND frame each (paper preset).
 FRAMES_PER_TRAJECTORY = 420_000 / 7_922
 FIXED_BINS = (58, 44, 49)
@@ -54,10 +54,10 @@ def _text(preset: str, dx: float, dz: float, dpsi: float) -> str:
 class RandomPolicy(Policy):
     privileged = False
 
-    def __init__(self, *, seed: int, land_rate: float, preset: str, name: str = "random") -> None:
+    def __init__(self, *, seed: int, land_rate: float, name: str = "random") -> None:
         if not 0.0 <= land_rate <= 1.0:
             raise PolicySpecError(f"random: land_rate must be in [0, 1], got {land_rate}")
-        self.name, self.seed, self.land_rate, self.preset = name, seed, float(land_rate), preset
+        self.name, self.seed, self.land_rate = name, seed, float(land_rate)
         self.rng = np.random.default_rng(seed)
 
     def reset(self, episode: Episode) -> None:
@@ -120,10 +120,9 @@ def make_baseline(name: str, arg: str | None, *, preset: str = "paper", **option
         _no_options(name, options)
         return RandomPolicy(seed=int(arg) if arg is not None else 0,
                             land_rate=default_land_rate(preset) if land_rate is None else float(land_rate),
-                            preset=preset, name="random" if arg is None else f"random-{int(arg)}")
+                            name="random" if arg is None else f"random-{int(arg)}")
     if arg is not None:
         raise PolicySpecError(f"the {name} baseline takes no argument, got {name}:{arg}")
-    options.pop("land_rate", None)  # offered to every baseline by the evaluation; only random uses it
     _no_options(name, options)
     if name == "fixed":
         return FixedPolicy()

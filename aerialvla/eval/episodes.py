@@ -23,6 +23,7 @@ from pathlib import Path
 from aerialvla import traveluav as tu
 from aerialvla.errors import LayoutError
 from aerialvla.geometry import quat_from_euler
+from aerialvla.sim.catalogue import asset_name
 from aerialvla.traveluav import SceneObjectSpec
 from aerialvla.trajectory import choose_description, difficulty, path_length, spawn_entry
 
@@ -97,7 +98,7 @@ def scene_from_mark(mark: dict) -> SceneObjectSpec:
     asset = name
     m = _EMBEDDED_TARGET.match(name)
     if m:
-        asset = f"{m['colour']}_{m['category']}"
+        asset = asset_name(m['category'], m['colour'])
         rotation = mark["target"].get("rotation")
         if isinstance(rotation, list) and len(rotation) == 3 and all(
                 isinstance(v, (int, float)) and math.isfinite(v) for v in rotation):

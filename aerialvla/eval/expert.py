@@ -21,18 +21,18 @@ from __future__ import annotations
 
 import copy
 import math
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from aerialvla.actions import action_text, preset as action_space, quantize
+from aerialvla.eval.baselines import LAND
 from aerialvla.geometry import world_to_heading, wrap_angle, yaw_of
 from aerialvla.policy import Episode, Observation, Policy, PolicySpecError
 from aerialvla.sim.catalogue import object_from_asset
 from aerialvla.sim.expert import CLEARANCE_M, CLIMB_STEP_M, COLUMN_CLEARANCE_M, GRID_RES_M
-from aerialvla.sim.maps import build_world
+from aerialvla.sim.maps import shared_world
 from aerialvla.sim.planner import NoPathError, plan_path
 from aerialvla.sim.world import World
 
@@ -47,19 +47,12 @@ EXTRA_CLIMBS = 3  # altitudes tried above the demonstration's before giving up
 FACE_M = 0.5
 
 
-@lru_cache(maxsize=4)
-def map_world(map_name: str) -> World:
-    """The map as built (shared: copy it before spawning anything into it)."""
-    return build_world(map_name)
-
-
 class ExpertPolicy(Policy):
     name, privileged = "expert", True
 
     def __init__(self, *, preset: str) -> None:
         self.preset = preset
         self.space = action_space(preset)
-        self.replans = 0
         self.world: World | None = None
         self.plan: NDArray[np.float64] | None = None
 
@@ -72,7 +65,7 @@ class ExpertPolicy(Policy):
     def reset(self, episode: Episode) -> None:
         if episode.scene is None or episode.reference_path is None or episode.target is None:
             raise PolicySpecError("the expert is privileged: it needs the episode's scene, target and path")
-        world = copy.deepcopy(map_world(episode.map_name))
+        world = copy.deepcopy(shared_world(episode.map_name))
         for o in episode.scene:
             world.spawn_object(object_from_asset(o.name, o.asset, o.position, yaw_of(o.orientation)))
         ref = np.asarray(episode.reference_path, dtype=np.float64)
@@ -130,10 +123,9 @@ class ExpertPolicy(Policy):
             plan = self._make_plan(p, airborne=True)
             if plan is not None:
                 self.plan, self.k = plan, 0
-                self.replans += 1
                 self._advance(p)
         if self.k >= len(self.plan) - 1:
-            return "00 49 49 LAND"
+            return LAND
         a, b, t, _ = self._segment(p)
         length = float(np.linalg.norm(b - a))
         carrot = a + (b - a) * min(1.0, max(t, 0.0) + STEP_M / length)

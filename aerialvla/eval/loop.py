@@ -43,7 +43,6 @@ MAX_STEPS = 200
 SUCCESS_M = 20.0
 STUCK_STEPS, STUCK_M = 15, 0.05
 PROGRESS_SAMPLES = 10
-TERMINATIONS = ("landed", "collision", "stuck", "no_progress", "step_limit", "error")
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from typing import Any
 
 from aerialvla import traveluav as tu
 from aerialvla.eval.episodes import SPLIT_LABELS, EpisodeSource
+from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, SUCCESS_M
 from pipeline.atomic import write_atomic, write_bytes_atomic
 
 PLOTS = "plots"
@@ -62,7 +63,7 @@ def write_report(out: Path, results: Sequence[Any], episodes: Sequence[EpisodeSo
     if len(splits) > 1:
         lines += ["## All episodes", "", *_table(results, lambda m: m["overall"]), ""]
     lines += ["## How the episodes ended", "",
-              "| Method | episodes | landed (success) | landed (> 20 m) | collision | stuck | no progress | step limit | error | unparsable outputs | mean steps | reused |",
+              f"| Method | episodes | landed (success) | landed (> {SUCCESS_M:g} m) | collision | stuck | no progress | step limit | error | unparsable outputs | mean steps | reused |",
               "|---|" + "---:|" * 11]
     for r in results:
         t = r.metrics["terminations"]
@@ -86,12 +87,13 @@ def write_report(out: Path, results: Sequence[Any], episodes: Sequence[EpisodeSo
               "- Each step: front + down views -> the curation's 224x224 mosaic; the hint from the pose and the target "
               "and the curation's prompt; the policy's text parsed with the labels' codec.",
               "- Landing: LAND in the text, or an action within one bin of `00 49 49` on every axis; the episode ends "
-              "at the landing decision. Success: landed within 20 m (3D, inclusive) of the target.",
-              "- Oracle: a logged position strictly within 20 m of the target (the benchmark tests its commanded "
-              "waypoints instead). A success counts as oracle.",
+              f"at the landing decision. Success: landed within {SUCCESS_M:g} m (3D, inclusive) of the target.",
+              f"- Oracle: a logged position strictly within {SUCCESS_M:g} m of the target (the benchmark tests its "
+              "commanded waypoints instead). A success counts as oracle.",
               "- Terminations: the step limit; the simulator's own collision flag (the benchmark infers collisions "
-              "from depth images); stuck (< 0.05 m horizontal motion over 15 steps); no progress (the distance to "
-              "the target not decreasing over 10 consecutive per-step samples, ties included, as the benchmark).",
+              f"from depth images); stuck (< {STUCK_M:g} m horizontal motion over {STUCK_STEPS} steps); no progress (the "
+              f"distance to the target not decreasing over {PROGRESS_SAMPLES} consecutive per-step samples, ties included, "
+              "as the benchmark).",
               "- Five log samples per step (the benchmark's count), the step's views attached to its last sample "
               "(log 0, 5, 10, ...); only the front and down views the policy saw are saved.",
               "", "## Checking with the benchmark's own script", "",
@@ -141,8 +143,8 @@ def _plots(out: Path, results: Sequence[Any], episodes: Sequence[EpisodeSource],
         handles, labels = axes[0][0].get_legend_handles_labels()
         labels = [label.split(" (")[0] for label in labels]  # the policy, not this panel's ending
         fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 8), fontsize=8, frameon=False)
-        fig.suptitle("v: landed, x: ended otherwise; dotted: 20 m around the target; grey: obstacles by height",
-                     fontsize=8)
+        fig.suptitle(f"v: landed, x: ended otherwise; dotted: {SUCCESS_M:g} m around the target; "
+                     "grey: obstacles by height", fontsize=8)
         fig.tight_layout(rect=(0, 0.07, 1, 0.96))
         made.append(_save(fig, out / PLOTS / "flight_paths.png", "Top-down flight paths for a sample of episodes"))
         plt.close(fig)
@@ -173,7 +175,7 @@ def _paths_panel(ax: Any, e: EpisodeSource, results: Sequence[Any], *, embedded:
     ax.scatter([e.start_position[1]], [e.start_position[0]], color="green", marker="o", s=50, zorder=6, label="start")
     ax.scatter([e.target.position[1]], [e.target.position[0]], color="magenta", marker="*", s=140, zorder=6,
                label="target")
-    ax.add_patch(Circle((e.target.position[1], e.target.position[0]), 20.0, fill=False, color="magenta", lw=0.8, ls=":"))
+    ax.add_patch(Circle((e.target.position[1], e.target.position[0]), SUCCESS_M, fill=False, color="magenta", lw=0.8, ls=":"))
     ax.set_xlim(lo[1], hi[1])
     ax.set_ylim(lo[0], hi[0])
     ax.set_aspect("equal")
@@ -187,9 +189,9 @@ def _footprint(ax: Any, e: EpisodeSource, lo: Any, hi: Any) -> None:
     """The map's obstacles seen from above (east right, north up), shaded by height."""
     from matplotlib.patches import Circle, Rectangle
 
-    from aerialvla.eval.expert import map_world
+    from aerialvla.sim.maps import shared_world
 
-    for ob in map_world(e.map_name).obstacles_2d():
+    for ob in shared_world(e.map_name).obstacles_2d():
         if ob[0] == "box":
             _, x0, y0, x1, y1, top = ob
             if x1 < lo[0] or x0 > hi[0] or y1 < lo[1] or y0 > hi[1]:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import rerun as rr
 
+from aerialvla.actions import action_text
 from aerialvla.eval.episodes import EpisodeSource
 from aerialvla.eval.loop import Flight
 from pipeline.atomic import write_atomic
@@ -57,7 +58,7 @@ def _log(rec: rr.RecordingStream, e: EpisodeSource, f: Flight, policy: str) -> N
         if s.mosaic is not None:
             rec.log(f"{ROOT}/mosaic", rr.EncodedImage(contents=s.mosaic, media_type="image/jpeg"))
         rec.log(f"{ROOT}/prompt", rr.TextLog(s.prompt))
-        decoded = "unparsable (no-op)" if s.bins is None and not s.land else ("LAND" if s.land else " ".join(f"{b:02d}" for b in s.bins))
+        decoded = "unparsable (no-op)" if s.bins is None and not s.land else ("LAND" if s.land else action_text(s.bins, False))
         rec.log(f"{ROOT}/action", rr.TextLog(f"{s.text!r} -> {decoded}"))
     rec.set_time("step", sequence=len(f.steps))
     rec.log(f"{ROOT}/path", rr.LineStrips3D([positions], colors=[PATH_COLOUR], radii=[0.2]))

@@ -38,13 +38,11 @@ from aerialvla.eval.results import PolicyOutput, folder_name
 from aerialvla.eval.servers import EmbeddedServer
 from aerialvla.policy import Policy, PolicySpecError, load_policy
 from aerialvla.trajectory import path_length
-from pipeline.atomic import write_bytes_atomic, write_json_atomic
+from pipeline.atomic import write_json_atomic, write_parquet_atomic
 from pipeline.hashing import source_fingerprint, stable_hash
 
 ATTEMPTS = 2
 SERVERS_PER_WORKER = 3  # embedded servers a worker keeps running (least recently used stopped first)
-# What an episode's flight depends on: the shared conventions, the loop, the embedded world and the
-# checkpoint policy's code (training's aerialvla/vla/, when present); not the curation.
 
 
 @dataclass(frozen=True)
@@ -239,15 +237,13 @@ ROW_SCHEMA = {
 
 def write_episodes_parquet(path: Path, rows: list[dict[str, Any]]) -> None:
     frame = pl.DataFrame([{k: r.get(k) for k in ROW_SCHEMA} for r in rows], schema=ROW_SCHEMA, orient="row")
-    write_bytes_atomic(path, _parquet_bytes(frame))
+    write_parquet_atomic(path, frame)
 
 
-def _parquet_bytes(frame: pl.DataFrame) -> bytes:
-    import io
-
-    buf = io.BytesIO()
-    frame.write_parquet(buf)
-    return buf.getvalue()
+def spec_options(spec: str, options: dict[str, Any]) -> dict[str, Any]:
+    """The evaluation's options a spec is given: they (`land_rate`) are the random baseline's only,
+    so any other spec still refuses an option it does not take."""
+    return dict(options) if spec.partition(":")[0] == "random" else {}
 
 
 def resolve_policies(specs: list[str | Policy], preset: str, options: dict[str, Any],
@@ -255,7 +251,7 @@ def resolve_policies(specs: list[str | Policy], preset: str, options: dict[str, 
     """(spec or None for a policy object, loaded policy): checked here, before anything flies."""
     out: list[tuple[str | None, Policy]] = []
     for spec in specs:
-        policy = spec if isinstance(spec, Policy) else load_policy(spec, preset=preset, **options)
+        policy = spec if isinstance(spec, Policy) else load_policy(spec, preset=preset, **spec_options(spec, options))
         if policy.name == "expert" and airsim is not None:
             raise PolicySpecError("the expert plans on the embedded world's maps: it cannot fly a real AirSim (--airsim)")
         out.append((None if isinstance(spec, Policy) else spec, policy))
@@ -337,8 +333,8 @@ def _evaluate_policy(spec: str | None, policy: Policy, describe: dict[str, Any],
         if row is not None:
             rows[e.episode_id] = {**row, "reused": True}
             continue
-        todo.append(Task(spec or "", tuple(sorted(options.items())), out, policy.name, e, settings, fingerprint,
-                         episode_seed(settings.seed, e.episode_id)))
+        todo.append(Task(spec or "", tuple(sorted(spec_options(spec or "", options).items())), out, policy.name, e,
+                         settings, fingerprint, episode_seed(settings.seed, e.episode_id)))
     todo.sort(key=lambda t: (t.episode.map_name, t.episode.uuid))  # one map after another: fewer server starts
     result.reused, result.flown = len(rows), len(todo)
     bar = tqdm(total=len(episodes), initial=len(rows), desc=f"eval {policy.name}", unit="episode",

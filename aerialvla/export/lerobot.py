@@ -40,6 +40,7 @@ from aerialvla.export.source import RunSource, iter_trajectories, open_run
 from aerialvla.export.stats import STAT_KEYS, PixelHistogram, to_json, vector_stats
 from aerialvla.hf_features import parquet_metadata
 from aerialvla.prompt import build_prompt, task_text
+from pipeline.atomic import publish_folder
 
 CODEBASE_VERSION = "v3.0"
 ROBOT_TYPE = "multirotor"
@@ -133,7 +134,7 @@ def export_lerobot(run: Path, out: Path, *, repo_id: str | None = None, splits: 
     try:
         report = write_dataset(source, tmp, repo_id=repo_id, data_file_mb=data_file_mb,
                                files_per_chunk=files_per_chunk, progress=progress)
-        _publish(tmp, out)
+        publish_folder(tmp, out)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
@@ -149,17 +150,6 @@ def _check_out(out: Path, run: Path) -> None:
         raise ExportError(f"--out {out} is a file; give a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / "meta" / "info.json").is_file():
         raise ExportError(f"--out {out} is a non-empty folder that is not a LeRobot dataset; give a new or empty folder")
-
-
-def _publish(tmp: Path, out: Path) -> None:
-    """Rename the finished folder into place; an earlier export there goes only after that."""
-    if not out.exists():
-        os.replace(tmp, out)
-        return
-    old = out.parent / f".{out.name}.{os.getpid()}.old.tmp"
-    os.replace(out, old)
-    os.replace(tmp, out)
-    shutil.rmtree(old)
 
 
 # ---------------------------------------------------------------- writing
@@ -421,7 +411,7 @@ ds = LeRobotDataset("{repo_id}", root="<this folder>")
 {rows}
 
 `frame_index` counts an episode's exported frames and `timestamp` = frame_index / {info['fps']}: where the curation dropped
-frames, neighbours in an episode can be more than 0.5 s apart in the source (`source.frame` tells).
+frames, neighbours in an episode can be more than {1 / info['fps']:g} s apart in the source (`source.frame` tells).
 """
 
 

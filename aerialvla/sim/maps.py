@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -410,3 +411,10 @@ def build_world(map_name: str, *, seed: int | None = None) -> World:
                   static=builder.static, ground=builder.ground(_OUTSIDE[style]))
     place_targets(world, np.random.default_rng(object_seq), TARGETS_PER_MAP)
     return world
+
+
+@lru_cache(maxsize=8)
+def shared_world(map_name: str) -> World:
+    """`build_world(map_name)`, built once per process and shared: deep-copy it before spawning
+    anything into it."""
+    return build_world(map_name)

@@ -135,9 +135,9 @@ def write_trajectory(world: World, spec: EpisodeSpec, flight: Flight, out_root: 
         if not images or sample.tick % IMAGE_EVERY:
             continue
         for name, folder in CAMERA_FOLDERS.items():
-            images = render(world, s.position, s.orientation, cameras[name], (SCENE, DEPTH_PERSPECTIVE))
-            writer.write_rgb(folder, sample.tick, images[SCENE])
-            writer.write_depth(folder, sample.tick, images[DEPTH_PERSPECTIVE])
+            views = render(world, s.position, s.orientation, cameras[name], (SCENE, DEPTH_PERSPECTIVE))
+            writer.write_rgb(folder, sample.tick, views[SCENE])
+            writer.write_depth(folder, sample.tick, views[DEPTH_PERSPECTIVE])
     first, last = flight.ticks[0].state, flight.ticks[-1].state
     target = spec.target
     # rotation: (roll, pitch, yaw) in radians, our Euler convention (see aerialvla.geometry).

@@ -33,7 +33,6 @@ import time
 import uuid as uuidlib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 from pathlib import Path
 from collections.abc import Callable, Collection, Mapping, Sequence
 
@@ -51,7 +50,7 @@ from aerialvla.sim.expert import (
     PilotProfile,
     city_altitude_cap,
 )
-from aerialvla.sim.maps import DEFAULT_MAPS, build_world, style_of
+from aerialvla.sim.maps import DEFAULT_MAPS, shared_world, style_of
 from aerialvla.sim.planner import endpoint_free
 from aerialvla.sim.recorder import EpisodeResult, EpisodeSpec, record_episode
 from aerialvla.sim.world import World
@@ -132,11 +131,6 @@ def target_categories(split: str, style: str) -> list[str]:
     return [c for c, cat in CATALOGUE.items() if (c in UNSEEN_OBJECT_CATEGORIES) == held_out and style in cat.styles]
 
 
-@lru_cache(maxsize=8)
-def _map_world(map_name: str) -> World:
-    return build_world(map_name)
-
-
 class EpisodeSetupError(RuntimeError):
     """The drawn episode has no target spot, landing spot or start."""
 
@@ -183,7 +177,7 @@ def prepare_attempt(map_name: str, seed: int, index: int, attempt: int,
     """The attempt's own world (the map plus its target and distractors), its spec, and the rng
     the flight goes on drawing from. Raises EpisodeSetupError."""
     rng = episode_rng(seed, map_name, index, attempt)
-    world = copy.deepcopy(_map_world(map_name))
+    world = copy.deepcopy(shared_world(map_name))
     return world, draw_episode(world, map_name, seed, index, attempt, profile, rng), rng
 
 
@@ -262,9 +256,9 @@ def claim_folder(out_dir: Path, settings: dict) -> None:
     """Record `settings` in a new recording folder, or check that a resumed one has them."""
     path = out_dir / RECORDING_FILE
     if path.is_file():
-        old = json.loads(path.read_text())
-        if old != json.loads(json.dumps(settings)):
-            what = [k for k in settings if old.get(k) != json.loads(json.dumps(settings[k]))]
+        old, new = json.loads(path.read_text()), json.loads(json.dumps(settings))  # as JSON gives them back
+        if old != new:
+            what = [k for k in new if old.get(k) != new[k]]
             raise RecordingMismatch(f"{out_dir} holds a recording made with another {', '.join(what)}; "
                                     "record into a new folder (or delete this one)")
         return
@@ -301,8 +295,8 @@ def simulate(
     split files. `episodes` is one count for every map or a count per map; with `splits`, only the
     indices whose split (`split_of`) is listed are recorded, the others are not even drawn, so a
     test set costs no training episodes and keeps the indices (and seeds) an unfiltered run has.
-    `images=False` records no camera folders (see `recorder`): for evaluation sets only. Resuming
-    checks only that an episode's folder exists, so do not mix the two modes in one folder."""
+    `images=False` records no camera folders (see `recorder`): for evaluation sets only. A folder
+    records its settings (`claim_folder`): resuming with others raises `RecordingMismatch`."""
     t0 = time.monotonic()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

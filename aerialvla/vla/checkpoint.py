@@ -21,7 +21,7 @@ from typing import Any
 import torch
 
 from aerialvla.policy import CheckpointError, Observation, Policy
-from pipeline.atomic import write_json_atomic
+from pipeline.atomic import publish_folder, write_json_atomic
 
 META = "aerialvla.json"
 FORMAT = "aerialvla-vla-checkpoint"
@@ -42,12 +42,7 @@ def save_checkpoint(folder: Path, model: Any, tokenizer: Any, preprocess: Any, m
     tokenizer.save_pretrained(tmp)
     write_json_atomic(tmp / "preprocessor_config.json", preprocess.to_hf())
     write_json_atomic(tmp / META, {"format": FORMAT, "format_version": FORMAT_VERSION, **meta})
-    old = folder.with_name(f".{folder.name}.old")
-    shutil.rmtree(old, ignore_errors=True)
-    if folder.exists():
-        folder.rename(old)
-    tmp.rename(folder)
-    shutil.rmtree(old, ignore_errors=True)
+    publish_folder(tmp, folder)
     return folder
 
 

@@ -131,8 +131,11 @@ def _check_action_texts(table: pl.DataFrame, path: Path) -> None:
             raise DatasetError(f"{path}: row {i} has action text {text!r}, not of the form 'NN NN NN' or 'NN NN NN LAND'")
 
 
-def turning(bin_dpsi: np.ndarray) -> np.ndarray:
-    return np.abs(np.asarray(bin_dpsi, dtype=np.int64) - NO_TURN_BIN) >= TURN_MIN_BINS
+def direction(bins: np.ndarray) -> np.ndarray:
+    """Per dz or dpsi bin: +1 / -1 above / below the zero bin 49 by 2 or more (for dpsi a right /
+    left turn), 0 within one bin of it (level, no turn)."""
+    d = np.asarray(bins, dtype=np.int64) - NO_TURN_BIN
+    return np.where(np.abs(d) >= TURN_MIN_BINS, np.sign(d), 0)
 
 
 def held_out_trajectories(traj_ids: Sequence[str], fraction: float, seed: int) -> set[str]:
@@ -163,7 +166,7 @@ def repeats(labels: pl.DataFrame, rows: np.ndarray, repeat_turn: int, repeat_lan
     repeat_land times (the larger when both), others once."""
     sub = labels[rows.tolist()] if len(rows) else labels.clear()
     r = np.ones(len(rows), dtype=np.int64)
-    r = np.where(turning(sub.get_column("bin_dpsi").to_numpy()), np.maximum(r, repeat_turn), r)
+    r = np.where(direction(sub.get_column("bin_dpsi").to_numpy()) != 0, np.maximum(r, repeat_turn), r)
     return np.where(sub.get_column("land").to_numpy(), np.maximum(r, repeat_land), r)
 
 
@@ -250,17 +253,19 @@ class ImagePreprocessor:
 class RowReader:
     """Images of rows by id, one Parquet row group at a time, the last few groups cached."""
 
-    def __init__(self, files: Sequence[ShardFile], cache_groups: int = 8) -> None:
+    CACHE_GROUPS = 8
+
+    def __init__(self, files: Sequence[ShardFile]) -> None:
         self.files = list(files)
         self.starts = np.array([f.first_row for f in self.files], dtype=np.int64)
-        self.cache_groups = cache_groups
+        self.ends = [np.cumsum(f.row_group_rows) for f in self.files]  # per file: its row groups' local end rows
         self._groups: OrderedDict[tuple[int, int], list[bytes]] = OrderedDict()
         self._handles: dict[int, pq.ParquetFile] = {}
 
     def locate(self, row: int) -> tuple[int, int, int]:
         fid = int(np.searchsorted(self.starts, row, side="right") - 1)
         local = row - self.files[fid].first_row
-        ends = np.cumsum(self.files[fid].row_group_rows)
+        ends = self.ends[fid]
         g = int(np.searchsorted(ends, local, side="right"))
         return fid, g, int(local - (ends[g - 1] if g else 0))
 
@@ -273,7 +278,7 @@ class RowReader:
             self._handles[fid] = pq.ParquetFile(self.files[fid].path)
         images = self._handles[fid].read_row_group(g, columns=["image"]).column("image").to_pylist()
         self._groups[key] = images
-        if len(self._groups) > self.cache_groups:
+        if len(self._groups) > self.CACHE_GROUPS:
             self._groups.popitem(last=False)
         return images
 

@@ -96,11 +96,11 @@ class _Features(nn.Module):
         return backbone_features(self.net, self.feature, pixel_values)
 
 
-def traced_features(tower: EfficientNetLiteTower, batch: int = 1) -> Callable[[torch.Tensor], torch.Tensor]:
-    """`tower.backbone_features` traced and frozen for a fixed batch size: a third faster for one
-    image on one thread (31 -> 22 ms measured), the same numbers up to float rounding. TorchScript
+def traced_features(tower: EfficientNetLiteTower) -> Callable[[torch.Tensor], torch.Tensor]:
+    """`tower.backbone_features` traced and frozen for one image (the policy's batch): a third
+    faster on one thread (31 -> 22 ms measured), the same numbers up to float rounding. TorchScript
     is deprecated from torch 2.13 on (the version this project pins), hence the quiet warnings."""
-    example = torch.zeros(batch, 3, tower.config.image_size, tower.config.image_size,
+    example = torch.zeros(1, 3, tower.config.image_size, tower.config.image_size,
                           dtype=next(tower.backbone.parameters()).dtype)
     with torch.inference_mode(), warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)

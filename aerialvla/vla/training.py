@@ -46,12 +46,12 @@ from aerialvla.vla.data import (
     RowReader,
     ShardIndex,
     collate,
+    direction,
     epoch_plan,
     image_loader,
     open_runs,
     repeats,
     split_rows,
-    turning,
 )
 from aerialvla.vla.decoding import ActionGrammar, greedy_actions
 from aerialvla.vla.features import cached_features
@@ -215,7 +215,7 @@ class Trainer:
         labels = index.labels
         self.prompts = labels.get_column("prompt").to_list()
         self.actions = labels.get_column("action_text").to_list()
-        self.is_turn = turning(labels.get_column("bin_dpsi").to_numpy())
+        self.is_turn = direction(labels.get_column("bin_dpsi").to_numpy()) != 0
         if cfg.model == "compact":
             tokenizer = build_tokenizer(labels[self.train_rows.tolist()].get_column("prompt").unique().sort().to_list())
             model, preprocess = compact_model(cfg, tokenizer)
@@ -313,7 +313,6 @@ class Trainer:
         for i in range(0, len(rows), VAL_BATCH):
             chunk = rows[i:i + VAL_BATCH]
             b = self.batch(chunk)
-            b["weights"] = (b["targets"] != -100).float()
             _, ce = weighted_loss(self.model, b, self.images(chunk), 1.0)
             ce_sum += float(ce)
             tokens += int((b["targets"][:, 1:] != -100).sum())
@@ -377,8 +376,6 @@ def _train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool, force
         return TrainReport(out, up_to_date=True, steps=record["total_steps"], validation=record.get("validation", {}))
     out.mkdir(parents=True, exist_ok=True)
     remove_stale_temps(out)
-    for tmp in out.glob(".state-*.tmp"):
-        shutil.rmtree(tmp, ignore_errors=True)
     torch.manual_seed(cfg.seed)
     trainer = Trainer(cfg, index, out, progress=progress)
     params = count_parameters(trainer.model)

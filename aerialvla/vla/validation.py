@@ -21,7 +21,7 @@ import polars as pl
 
 from aerialvla.actions import AXES, parse_action_text
 from aerialvla.prompt import build_prompt
-from aerialvla.vla.data import NO_TURN_BIN, TURN_MIN_BINS, DatasetError
+from aerialvla.vla.data import DatasetError, direction
 
 # predict(prompts, rows) -> action texts: the model's greedy outputs for these prompts and the
 # images of these rows.
@@ -35,17 +35,6 @@ def mirror_hint(hint: str) -> str:
 def hint_side(hint: str) -> int:
     """+1 for a hint on the right, -1 on the left, 0 for straight ahead or none."""
     return 1 if "right" in hint else -1 if "left" in hint else 0
-
-
-def turn_side(bin_dpsi: np.ndarray) -> np.ndarray:
-    """+1 right turn, -1 left turn, 0 no turn (|bin - 49| <= 1)."""
-    d = np.asarray(bin_dpsi, dtype=np.int64) - NO_TURN_BIN
-    return np.where(np.abs(d) >= TURN_MIN_BINS, np.sign(d), 0)
-
-
-def level_side(bin_dz: np.ndarray) -> np.ndarray:
-    d = np.asarray(bin_dz, dtype=np.int64) - NO_TURN_BIN
-    return np.where(np.abs(d) >= TURN_MIN_BINS, np.sign(d), 0)
 
 
 def majority(train: pl.DataFrame) -> dict[str, Any]:
@@ -73,7 +62,7 @@ def _parse(texts: Sequence[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _predicted_turns(texts: Sequence[str]) -> np.ndarray:
     bins, _, ok = _parse(texts)
-    return np.where(ok, turn_side(bins[:, 2]), 0)
+    return np.where(ok, direction(bins[:, 2]), 0)
 
 
 def _rate(num: int | np.integer, den: int | np.integer) -> float | None:
@@ -101,15 +90,15 @@ def figures(rows: pl.DataFrame, texts: Sequence[str], mirrored: dict[int, str], 
     hover_t, hover_p = truth[:, 0] == 0, bins[:, 0] == 0
     out["dx_hover"] = {"accuracy": float(np.mean(hover_t == hover_p)),
                        "majority": float(np.mean(hover_t == (base["dx"] == 0)))}
-    for name, col, fn in (("dz_direction", 1, level_side), ("dpsi_direction", 2, turn_side)):
-        t, p = fn(truth[:, col]), fn(bins[:, col])
-        maj = fn(np.array([base[AXES[col]]]))[0]
+    for name, col in (("dz_direction", 1), ("dpsi_direction", 2)):
+        t, p = direction(truth[:, col]), direction(bins[:, col])
+        maj = direction(np.array([base[AXES[col]]]))[0]
         out[name] = {"accuracy": float(np.mean(t == p)), "majority": float(np.mean(t == maj))}
     land_t = rows.get_column("land").to_numpy()
     out["land"] = {"labels": int(land_t.sum()), "predicted": int(land.sum()),
                    "precision": _rate((land & land_t).sum(), land.sum()), "recall": _rate((land & land_t).sum(), land_t.sum())}
     positions = sorted(mirrored)
-    out["hint"] = hint_figures(rows.get_column("hint").to_list(), turn_side(truth[:, 2]), _predicted_turns(texts),
+    out["hint"] = hint_figures(rows.get_column("hint").to_list(), direction(truth[:, 2]), _predicted_turns(texts),
                                dict(zip(positions, _predicted_turns([mirrored[i] for i in positions]).tolist())))
     return out
 

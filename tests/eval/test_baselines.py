@@ -4,6 +4,7 @@ import pytest
 
 from aerialvla.actions import parse_action_text
 from aerialvla.eval.baselines import FIXED_BINS, default_land_rate, make_baseline
+from aerialvla.eval.runner import spec_options
 from aerialvla.policy import CheckpointError, Episode, Observation, PolicySpecError, load_policy
 
 
@@ -77,6 +78,11 @@ def test_bad_specs_are_named_errors(tmp_path):
         load_policy("random", land_rate=1.5)
     with pytest.raises(PolicySpecError, match="takes no option"):
         make_baseline("hint", None, preset="paper", speed=3)
+    for name in ("fixed", "hint", "expert"):  # the evaluation offers land_rate to random specs only
+        with pytest.raises(PolicySpecError, match=r"takes no option \['land_rate'\]"):
+            load_policy(name, land_rate=0.1)
+    assert spec_options("random:3", {"land_rate": 0.1}) == {"land_rate": 0.1}
+    assert spec_options("hint", {"land_rate": 0.1}) == spec_options("runs/ckpt", {"land_rate": 0.1}) == {}
     with pytest.raises(CheckpointError, match="checkpoint folder runs/nothing/ does not exist"):
         load_policy("runs/nothing/")
     (tmp_path / "ckpt").mkdir()

@@ -66,7 +66,13 @@ def test_results_hold_the_benchmark_layout_and_nothing_else(w1, tiny_source: Pat
                 tu.read_descriptions(tiny_source / r["episode_id"]), indent=1) + "\n"
     assert (out / "report.md").is_file() and {p.name for p in (out / "plots").iterdir()} == {
         "sr_spl_by_split.png", "flight_paths.png"}
-    assert str(out.resolve()) not in (out / "report.md").read_text().replace(str(out), "")
+    # The report names EVAL once, in the benchmark script's command line (as given: here an absolute
+    # path); nothing else in it names this machine.
+    report = (out / "report.md").read_text()
+    command = f"python utils/metric.py --root_dir {out.as_posix()}/<policy> "
+    assert report.count(command) == 1
+    rest = report.replace(command, "")
+    assert str(out) not in rest and str(out.resolve()) not in rest
 
 
 def test_our_metrics_equal_what_the_benchmarks_script_reads(w1):

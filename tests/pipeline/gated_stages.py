@@ -22,15 +22,16 @@ from stages import all_stages
 from stages.mosaic import MosaicStage
 
 
-def control_dir(ctx: RunContext) -> Path:
-    return ctx.out_dir.parent / "control"
+def control_dir(out_dir: Path) -> Path:
+    """Where a test steers the gated stages of the run in `out_dir`: beside the run folder."""
+    return out_dir.parent / "control"
 
 
 class GatedMosaic(MosaicStage):
     version: ClassVar[str | None] = "gated-1"
 
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
-        control = control_dir(ctx)
+        control = control_dir(ctx.out_dir)
         with open(control / f"{task.id}.attempts", "a") as f:
             f.write(f"{os.getpid()}\t{ctx.out_dir}\n")
         hold = control / f"{task.id}.hold"

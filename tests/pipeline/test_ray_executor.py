@@ -16,13 +16,11 @@ import time
 from pathlib import Path
 
 import pytest
-from factory import test_config as small_views_config
+from factory import run_header, test_config as small_views_config
 from gated_stages import control_dir, gated_stages
-from ray_cluster import ray_cluster  # noqa: F401 - the session's Ray
 from test_determinism import CONFIG, dataset
 
 from aerialvla.config import resolve
-from aerialvla.run_manifest import header
 from pipeline import parts
 from pipeline.executors import InlineExecutor
 from pipeline.hashing import task_id
@@ -44,10 +42,8 @@ def curate(src: Path, out: Path, executor) -> RunReport:
     """Every stage on `src` into `out`, with the manifest header the CLI writes (the source named by its folder)."""
     cfg = resolve(small_views_config(**CONFIG)) | {"name": "test"}
     ctx = RunContext(out, src, cfg)
-    control_dir(ctx).mkdir(parents=True, exist_ok=True)
-    hdr = header(name="test", source=src.name, license=cfg["dataset"]["license"], splits=None, spawn_areas=None,
-                 config=cfg)
-    return run_pipeline(gated_stages(), ctx, executor=executor, progress=False, header=hdr)
+    control_dir(out).mkdir(parents=True, exist_ok=True)
+    return run_pipeline(gated_stages(), ctx, executor=executor, progress=False, header=run_header(src, cfg))
 
 
 def tree(out: Path) -> dict[str, bytes]:
@@ -64,29 +60,25 @@ def reference(tmp_path_factory) -> tuple[Path, dict[str, bytes]]:
     return base / "src", tree(base / "run" / "out")
 
 
-def control(out: Path) -> Path:
-    return out.parent / "control"
-
-
 def attempts(out: Path) -> list[int]:
     """The pids of the workers that attempted the victim's mosaic, in order."""
     return [pid for pid, _ in attempt_lines(out)]
 
 
 def attempt_lines(out: Path) -> list[tuple[int, str]]:
-    path = control(out) / f"{VICTIM_ID}.attempts"
+    path = control_dir(out) / f"{VICTIM_ID}.attempts"
     lines = path.read_text().splitlines() if path.exists() else []
     return [(int(pid), seen) for pid, seen in (ln.split("\t") for ln in lines)]
 
 
 def kill_when_held(out: Path) -> threading.Thread:
     """Hold the victim's mosaic; once it waits, SIGKILL its worker, then release the hold."""
-    hold = control(out) / f"{VICTIM_ID}.hold"
+    hold = control_dir(out) / f"{VICTIM_ID}.hold"
     hold.parent.mkdir(parents=True, exist_ok=True)
     hold.touch()
 
     def killer() -> None:
-        pid_file = control(out) / f"{VICTIM_ID}.pid"
+        pid_file = control_dir(out) / f"{VICTIM_ID}.pid"
         deadline = time.monotonic() + 60
         while not pid_file.exists() and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -155,8 +147,8 @@ def test_a_worker_killed_with_no_retry_left_is_named_and_a_rerun_resumes(referen
 def test_a_task_that_raises_is_retried(reference, tmp_path: Path) -> None:
     src, expected = reference
     out = tmp_path / "run" / "out"
-    control(out).mkdir(parents=True)
-    (control(out) / f"{VICTIM_ID}.fail").write_text("2")
+    control_dir(out).mkdir(parents=True)
+    (control_dir(out) / f"{VICTIM_ID}.fail").write_text("2")
     with RayExecutor(workers=2, retries=2) as ex:
         curate(src, out, ex)
     assert len(attempts(out)) == 3
@@ -166,8 +158,8 @@ def test_a_task_that_raises_is_retried(reference, tmp_path: Path) -> None:
 def test_a_task_failing_every_attempt_is_named_and_the_others_work_is_kept(reference, tmp_path: Path) -> None:
     src, expected = reference
     out = tmp_path / "run" / "out"
-    control(out).mkdir(parents=True)
-    (control(out) / f"{VICTIM_ID}.fail").write_text("99")
+    control_dir(out).mkdir(parents=True)
+    (control_dir(out) / f"{VICTIM_ID}.fail").write_text("99")
     with RayExecutor(workers=2, retries=2) as ex, pytest.raises(TaskFailedError) as failed:
         curate(src, out, ex)
     assert str(failed.value) == (f"task {CHAIN} {VICTIM} ({VICTIM_ID}) failed on all 3 attempt(s): OSError: simulated "
@@ -176,7 +168,7 @@ def test_a_task_failing_every_attempt_is_named_and_the_others_work_is_kept(refer
     sidecars = sorted(p.name for p in (out / "stages" / "binning" / "parts").glob("*.json"))
     assert len(sidecars) == 5 and f"{VICTIM_ID}.json" not in sidecars
 
-    (control(out) / f"{VICTIM_ID}.fail").unlink()
+    (control_dir(out) / f"{VICTIM_ID}.fail").unlink()
     with RayExecutor(workers=2) as ex:
         report = curate(src, out, ex)
     assert [r.tasks_run for r in report.stages] == [0, 1, 1, 1, 1, 5]

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any, ClassVar
 
 import polars as pl
 import pytest
 
-from pipeline.atomic import write_atomic
+from pipeline.atomic import publish_folder, remove_stale_temps, write_atomic
 from pipeline.executors import InlineExecutor
 from pipeline.hashing import stable_hash, task_id
 from pipeline.parts import StageOrderError
@@ -100,3 +101,36 @@ def test_atomic_write_leaves_nothing_under_the_final_name_on_failure(tmp_path: P
     with pytest.raises(RuntimeError):
         write_atomic(tmp_path / "x.bin", boom)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_stale_temps_go_files_and_folders_alike(tmp_path: Path) -> None:
+    """A kill mid-save leaves temporary files and folders (a training state, a checkpoint being
+    filled, itself holding a temporary file): all go, nothing else does."""
+    (tmp_path / ".x.bin.host.123.tmp").write_bytes(b"half")
+    state = tmp_path / "run" / ".state-0000040.tmp"
+    (state / "sub").mkdir(parents=True)
+    (state / "optim.pt").write_bytes(b"half")
+    (state / ".progress.json.host.123.tmp").write_bytes(b"half")
+    (tmp_path / ".checkpoint.tmp").mkdir()
+    (tmp_path / "run" / "kept.tmp").write_bytes(b"not hidden: not a temporary")
+    (tmp_path / "run" / ".kept.json").write_bytes(b"hidden, not .tmp")
+    (tmp_path / "state-0000020").mkdir()
+    assert remove_stale_temps(tmp_path) == 3
+    assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*")) == [
+        "run", "run/.kept.json", "run/kept.tmp", "state-0000020"]
+    assert remove_stale_temps(tmp_path) == 0
+    assert remove_stale_temps(tmp_path / "absent") == 0
+
+
+def test_publish_folder_replaces_the_earlier_folder_whole(tmp_path: Path) -> None:
+    out, tmp = tmp_path / "out", tmp_path / ".out.tmp"
+    tmp.mkdir()
+    (tmp / "a").write_text("1")
+    publish_folder(tmp, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and (out / "a").read_text() == "1"
+    tmp.mkdir()
+    (tmp / "b").write_text("2")
+    old = tmp_path / f".out.{os.getpid()}.old.tmp"
+    old.mkdir()  # a killed publish's leftover
+    publish_folder(tmp, out)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"] and [p.name for p in out.iterdir()] == ["b"]

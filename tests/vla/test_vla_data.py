@@ -15,13 +15,13 @@ from aerialvla.vla.data import (
     ImagePreprocessor,
     RowReader,
     collate,
+    direction,
     epoch_plan,
     held_out_trajectories,
     image_loader,
     open_runs,
     repeats,
     split_rows,
-    turning,
 )
 from aerialvla.vla.tokenizer import Example
 
@@ -96,11 +96,11 @@ def test_oversampling_counts(tiny_run):
     ix = open_runs([tiny_run])
     rows = np.arange(ix.labels.height)
     counts = repeats(ix.labels, rows, 8, 3)
-    turn = turning(ix.labels.get_column("bin_dpsi").to_numpy())
+    turn = direction(ix.labels.get_column("bin_dpsi").to_numpy()) != 0
     land = ix.labels.get_column("land").to_numpy()
     assert turn.sum() == 6 * (N_FRAMES - 1) and land.sum() == len(TRAJECTORIES)
     assert (counts[turn & ~land] == 8).all() and (counts[land] == 3).all() and (counts[~turn & ~land] == 1).all()
-    assert turning(np.array([47, 48, 49, 50, 51])).tolist() == [True, False, False, False, True]
+    assert (direction(np.array([47, 48, 49, 50, 51])) != 0).tolist() == [True, False, False, False, True]
 
 
 def test_epoch_plan_is_seeded_complete_and_local(tiny_run):

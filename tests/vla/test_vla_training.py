@@ -89,9 +89,22 @@ def test_out_folder_rules(trained, tiny_run, tmp_path):
     assert (other / "notes.txt").read_text() == "mine"
 
 
-def test_minutes_become_a_recorded_step_count(tiny_run, tmp_path):
+def test_minutes_become_a_recorded_step_count(tiny_run, tmp_path, monkeypatch):
+    real = training._time_steps
+    timed = []
+
+    def one_second_per_step(trainer):
+        timed.append(real(trainer))  # the real timing runs (and must leave the run alone) ...
+        return 1.0  # ... but the conversion is pinned: 1 s per optimizer step
+
+    monkeypatch.setattr(training, "_time_steps", one_second_per_step)
     out = tmp_path / "out"
-    report = train(tiny_config(minutes=0.001, val_fraction=0.0), [tiny_run], out, progress=False)
+    # 0.0625 min = 3.75 s at 1 s per step: 3 steps (whole steps only), not the 1 epoch's count
+    report = train(tiny_config(minutes=0.0625, val_fraction=0.0), [tiny_run], out, progress=False)
     record = json.loads((out / "run.json").read_text())
-    assert report.steps == record["total_steps"] >= 1 and record["config"]["minutes"] == 0.001
+    assert len(timed) == 1 and timed[0] > 0
+    assert record["steps_per_epoch"] not in (3, 4)  # epochs, or a rounded-up budget, would not give 3
+    assert report.steps == record["total_steps"] == 3 and record["config"]["minutes"] == 0.0625
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [m["step"] for m in lines if "loss" in m] == [1, 2, 3]  # log_every 1: the run trained 3 steps
     assert set(report.validation) == {"test_seen"}

@@ -2,15 +2,15 @@ import polars as pl
 import pytest
 
 from aerialvla.prompt import build_prompt
-from aerialvla.vla.data import DatasetError
-from aerialvla.vla.validation import figures, hint_side, majority, mirror_hint, turn_side, validate
+from aerialvla.vla.data import DatasetError, direction
+from aerialvla.vla.validation import figures, hint_side, majority, mirror_hint, validate
 
 
 def test_mirror_and_sides():
     assert [mirror_hint(h) for h in ("forward-left", "to your right", "to your left rear", "straight ahead", "")] == \
         ["forward-right", "to your left", "to your right rear", "straight ahead", ""]
     assert [hint_side(h) for h in ("forward-left", "to your right rear", "straight ahead", "")] == [-1, 1, 0, 0]
-    assert turn_side([46, 47, 48, 49, 50, 51, 52]).tolist() == [-1, -1, 0, 0, 0, 1, 1]
+    assert direction([46, 47, 48, 49, 50, 51, 52]).tolist() == [-1, -1, 0, 0, 0, 1, 1]
 
 
 def _rows(items):
