@@ -118,44 +118,40 @@ def bench_features(run: Path, workers: int, out: Path) -> None:
     print(f"  {len(feats) / dt:8.1f} frames/s  ({1000 * dt / len(feats):.1f} ms per frame, once per dataset)")
 
 
-def bench_training(run: Path, steps: int) -> None:
+def bench_training(run: Path, steps: int, tmp: Path) -> None:
+    """The real optimizer step (`Trainer.step`: collate, loss, backward, clipping, AdamW, warm-up and
+    cosine schedule) on one fixed batch of training rows; the efficientnet tower's cached features
+    are random (their values do not change the cost), the siglip tower's pixels decoded once."""
     from aerialvla.vla.config import resolve
-    from aerialvla.vla.data import collate, open_runs
-    from aerialvla.vla.model import compact_model, freeze_for_training, image_inputs, weighted_loss
-    from aerialvla.vla.tokenizer import ExampleEncoder, build_tokenizer
+    from aerialvla.vla.data import RowReader, open_runs
+    from aerialvla.vla.training import Trainer, _optimizer, lr_factor
 
     index = open_runs([run])
-    labels = index.labels
-    tok = build_tokenizer(labels.get_column("prompt").unique().sort().to_list())
-    rows = np.random.default_rng(0).permutation(labels.height)[:64]
-    print(f"[training step, batch 64, {steps} steps after 3 warm-up]")
+    print(f"[training step (Trainer.step), batch 64, {steps} steps after 3 warm-up]")
     for tower in ("efficientnet-lite0", "siglip"):
         for threads in (1, 2):
             torch.set_num_threads(threads)
-            cfg = resolve({"tower": tower})
-            model, pre = compact_model(cfg, tok)
-            freeze_for_training(model, cfg)
+            cfg = resolve({"tower": tower, "threads": threads})
+            trainer = Trainer(cfg, index, tmp / f"train-{tower}-{threads}", progress=False)
+            model = trainer.model
             model.train()
-            enc = ExampleEncoder(tok, model.config.image_token_id, model.config.image_seq_length)
-            batch = collate([enc.encode(labels["prompt"][int(r)], labels["action_text"][int(r)]) for r in rows],
-                            tok.pad_token_id, [1.0] * len(rows))
-            if tower == "siglip":
-                from aerialvla.vla.data import RowReader
-
-                images = image_inputs(model, pixel_values=pre(RowReader(index.files).images(rows)))
+            rows = np.random.default_rng(0).permutation(trainer.train_rows)[:cfg.batch_size]
+            if cfg.cached_features:
+                trainer.features = torch.randn(index.labels.height, 49, 1280).to(torch.float16)
+                pixels = None
             else:
-                images = None
-                feats = torch.randn(len(rows), 49, 1280).to(torch.float16)
-            opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+                pixels = trainer.preprocess(RowReader(index.files).images(rows))
+            mb = cfg.micro_batch_size
+            micro = [(rows[i * mb:(i + 1) * mb], None if pixels is None else pixels[i * mb:(i + 1) * mb])
+                     for i in range(cfg.accumulation)]
+            opt = _optimizer(model, cfg)
+            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, steps + 3, cfg.warmup))
             for i in range(steps + 3):
                 if i == 3:
                     t = time.perf_counter()
-                loss, _ = weighted_loss(model, batch, images or image_inputs(model, features=feats), 1.0)
-                loss.backward()
-                opt.step()
-                opt.zero_grad()
+                trainer.step(opt, sched, micro)
             rate = steps * len(rows) / (time.perf_counter() - t)
-            what = "cached features" if tower != "siglip" else "from scratch, live pixels"
+            what = "cached features" if cfg.cached_features else "from scratch, live pixels"
             print(f"  {tower:<18} ({what:<25}) {threads} thread(s) {rate:8.1f} samples/s")
 
 
@@ -216,7 +212,7 @@ def main() -> None:
         print(f"{os.cpu_count()} cores; machine load average {os.getloadavg()[0]:.1f} at the start")
         bench_loader(run, source, args.workers)
         bench_features(run, args.workers, tmp / "features")
-        bench_training(run, args.steps)
+        bench_training(run, args.steps, tmp)
         bench_policy(run, args.checkpoint, tmp, args.policy_steps)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
