@@ -113,13 +113,15 @@ def load_policy(spec: str, *, preset: str = "paper", **options: Any) -> Policy:
     """`random[:seed]`, `fixed`, `hint`, `expert`, or a checkpoint folder.
 
     `options` are passed to the baseline's constructor (for example the random baseline's
-    `land_rate`); a checkpoint carries its own configuration."""
+    `land_rate`), except `decode`: a checkpoint's decode rule instead of its own (baselines write
+    their text directly and ignore it); a checkpoint carries the rest of its configuration."""
     check_spec(spec)
     name, _, arg = spec.partition(":")
+    decode = options.pop("decode", None)
     if name in BASELINES:
         from aerialvla.eval.baselines import make_baseline
 
         return make_baseline(name, arg or None, preset=preset, **options)
     from aerialvla.vla.checkpoint import load_checkpoint_policy
 
-    return load_checkpoint_policy(Path(spec), preset=preset)
+    return load_checkpoint_policy(Path(spec), preset=preset, decode=decode)

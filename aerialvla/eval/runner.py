@@ -36,7 +36,7 @@ from aerialvla.eval.loop import Flight, LoopSettings, fly
 from aerialvla.eval.metrics import navigation_error, policy_metrics, spl_score
 from aerialvla.eval.results import PolicyOutput, folder_name
 from aerialvla.eval.servers import EmbeddedServer
-from aerialvla.policy import Policy, PolicySpecError, load_policy
+from aerialvla.policy import BASELINES, Policy, PolicySpecError, load_policy
 from aerialvla.trajectory import path_length
 from pipeline.atomic import write_json_atomic, write_parquet_atomic
 from pipeline.hashing import source_fingerprint, stable_hash
@@ -241,9 +241,12 @@ def write_episodes_parquet(path: Path, rows: list[dict[str, Any]]) -> None:
 
 
 def spec_options(spec: str, options: dict[str, Any]) -> dict[str, Any]:
-    """The evaluation's options a spec is given: they (`land_rate`) are the random baseline's only,
-    so any other spec still refuses an option it does not take."""
-    return dict(options) if spec.partition(":")[0] == "random" else {}
+    """The evaluation's options a spec is given: `land_rate` to the random baseline, `decode` (when
+    the evaluation was asked for one) to checkpoints; none to the other baselines, so every spec
+    still refuses an option it does not take."""
+    name = spec.partition(":")[0]
+    keys = ("land_rate",) if name == "random" else () if name in BASELINES else ("decode",)
+    return {k: options[k] for k in keys if k in options}
 
 
 def resolve_policies(specs: list[str | Policy], preset: str, options: dict[str, Any],
@@ -265,10 +268,11 @@ def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list
              per_split: int | None = None, control: str = "paper", preset: str = "paper", workers: int = 1,
              seed: int = 0, airsim: tuple[str, int] | None = None, client: str = "cosysairsim", rrd: bool = False,
              force: bool = False, spawn_areas: Path | None = None, progress: bool = True,
-             max_steps: int = 200, connect_wait_s: float = 20.0) -> list[PolicyResult]:
+             max_steps: int = 200, connect_wait_s: float = 20.0, decode: str | None = None) -> list[PolicyResult]:
     """Evaluate `specs` (load_policy specs; Policy objects only with workers=1) on the episodes of
-    `source` and write EVAL=`out` (see results.py and report.py). Raises the toolkit's named errors
-    for bad input before anything flies."""
+    `source` and write EVAL=`out` (see results.py and report.py). `decode` replaces every checkpoint
+    policy's own decode rule (baselines ignore it). Raises the toolkit's named errors for bad input
+    before anything flies."""
     from aerialvla.eval.control import CONTROL_MODES
     from aerialvla.eval.report import write_report
 
@@ -277,7 +281,9 @@ def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list
     cfg = resolve({"preset": preset})
     episodes = select_episodes(source, splits=splits, per_split=per_split,
                                description_seed=cfg["ingest"]["description_seed"], spawn_areas=spawn_areas)
-    options = {"land_rate": land_rate(episodes, action_space(preset).land_frames)}
+    options: dict[str, Any] = {"land_rate": land_rate(episodes, action_space(preset).land_frames)}
+    if decode is not None:
+        options["decode"] = decode
     policies = resolve_policies(specs, preset, options, airsim)
     if workers > 1 and any(spec is None for spec, _ in policies):
         raise PolicySpecError("a policy object (not a spec) can only be evaluated with one worker")

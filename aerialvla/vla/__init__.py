@@ -8,7 +8,7 @@
 - `data`: the shard index, the trajectory split, the seeded epoch plan (shuffle buffer,
   oversampling), the worker-process loader, the image preprocessing and the collator.
 - `features`: the frozen tower's features, computed once per dataset and cached.
-- `decoding`: constrained greedy decoding (every output parses) with a KV cache.
+- `decoding`: constrained decoding (every output parses) with a KV cache: greedy digits, or the mode or median of each axis's exact distribution over its 99 bins.
 - `validation`: held-out figures (per-axis accuracy against the majority class, LAND, hint use).
 - `training`: the training loop with exact resume.
 - `checkpoint`: the checkpoint folder and the policy behind `aerialvla.policy.load_policy(DIR)`.

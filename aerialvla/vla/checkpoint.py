@@ -7,7 +7,8 @@ A checkpoint folder holds:
   saved with the adapter), the base named in `aerialvla.json` as given;
 - the tokenizer (`tokenizer.json`, `tokenizer_config.json`), `preprocessor_config.json`;
 - `aerialvla.json`: what this toolkit needs to trust and fly it: kind, action preset, the curated
-  runs' manifest hashes, the training config, step count, parameter counts, validation figures.
+  runs' manifest hashes, the training config (with the decode rule the policy flies with), step
+  count, parameter counts, validation figures.
 """
 
 from __future__ import annotations
@@ -93,9 +94,20 @@ def load_model(folder: Path, meta: dict[str, Any], *, device: torch.device | Non
     return model.to(device).eval(), tokenizer, preprocess
 
 
+def checkpoint_decode(meta: dict[str, Any], decode: str | None = None) -> str:
+    """The decode rule a checkpoint flies with: `decode` when given, else its training config's; a
+    checkpoint from before the rule was recorded was trained and measured with greedy."""
+    from aerialvla.vla.decoding import DECODE_RULES
+
+    rule = decode if decode is not None else (meta.get("training_config") or {}).get("decode", "greedy")
+    if rule not in DECODE_RULES:
+        raise CheckpointError(f"unknown decode rule {rule!r}; known: {', '.join(DECODE_RULES)}")
+    return rule
+
+
 class CheckpointPolicy(Policy):
     """The trained model flown step by step: the observation's mosaic and prompt in, constrained
-    greedy action text out.
+    action text out, decoded with the checkpoint's rule (`checkpoint_decode`).
 
     A step runs on one CPU thread: on a 2-core machine shared with other work, two threads made
     a step up to 17x slower (README, Performance); on an idle machine two are about 25% faster."""
@@ -103,7 +115,8 @@ class CheckpointPolicy(Policy):
     privileged = False
     threads = 1
 
-    def __init__(self, folder: Path, meta: dict[str, Any], model: Any, tokenizer: Any, preprocess: Any) -> None:
+    def __init__(self, folder: Path, meta: dict[str, Any], model: Any, tokenizer: Any, preprocess: Any,
+                 decode: str | None = None) -> None:
         from aerialvla.vla.decoding import ActionGrammar
         from aerialvla.vla.model import uses_cached_features
         from aerialvla.vla.tokenizer import ExampleEncoder
@@ -115,6 +128,12 @@ class CheckpointPolicy(Policy):
         self.model, self.tokenizer, self.preprocess = model, tokenizer, preprocess
         self.encoder = ExampleEncoder(tokenizer, model.config.image_token_id, model.config.image_seq_length)
         self.grammar = ActionGrammar(tokenizer, model.config.text_config.vocab_size)
+        self.decode = checkpoint_decode(meta, decode)
+        if self.decode != "greedy":
+            try:  # checked once here rather than failing at the first step
+                self.grammar.digit_tokens(self.decode)
+            except ValueError as e:
+                raise CheckpointError(f"{self.folder}: {e}") from None
         self.cached = uses_cached_features(model)
         self.device = next(model.parameters()).device
         self._features = None
@@ -127,7 +146,7 @@ class CheckpointPolicy(Policy):
 
     @torch.inference_mode()
     def act(self, observation: Observation) -> str:
-        from aerialvla.vla.decoding import greedy_actions
+        from aerialvla.vla.decoding import decode_actions
         from aerialvla.vla.model import image_inputs, torch_threads, tower_dtype
 
         with torch_threads(self.threads) if self.device.type == "cpu" else nullcontext():
@@ -140,21 +159,24 @@ class CheckpointPolicy(Policy):
             else:
                 images = image_inputs(self.model, pixel_values=pixels)
             prompt = self.encoder.prompt_ids(observation.prompt)
-            return greedy_actions(self.model, [prompt], images, self.grammar, self.tokenizer.pad_token_id)[0]
+            return decode_actions(self.model, [prompt], images, self.grammar, self.tokenizer.pad_token_id,
+                                  self.decode)[0]
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "privileged": False, "checkpoint": str(self.folder), "kind": self.meta["kind"],
-                "threads": self.threads,
+                "threads": self.threads, "decode": self.decode,
                 "preset": self.meta["preset"], "runs": self.meta.get("runs"), "steps": self.meta.get("steps"),
                 "parameters": self.meta.get("parameters")}
 
 
-def load_checkpoint_policy(path: Path, *, preset: str) -> Policy:
-    """The policy of a checkpoint folder; CheckpointError (one line) for a missing folder, a folder
-    that is not a checkpoint, or one trained on another action preset than `preset`."""
+def load_checkpoint_policy(path: Path, *, preset: str, decode: str | None = None) -> Policy:
+    """The policy of a checkpoint folder, decoding with `decode` instead of its own rule when given;
+    CheckpointError (one line) for a missing folder, a folder that is not a checkpoint, one trained
+    on another action preset than `preset`, or an unknown decode rule."""
     meta = read_meta(path)
     if meta.get("preset") != preset:
         raise CheckpointError(f"{path} was trained on action preset {meta.get('preset')!r}, the evaluation uses {preset!r}")
+    checkpoint_decode(meta, decode)  # before the model loads
     device = torch.device("cuda" if meta["kind"] == "lora" and torch.cuda.is_available() else "cpu")
     model, tokenizer, preprocess = load_model(path, meta, device=device)
-    return CheckpointPolicy(path, meta, model, tokenizer, preprocess)
+    return CheckpointPolicy(path, meta, model, tokenizer, preprocess, decode)

@@ -1,4 +1,4 @@
-"""Held-out figures of a trained model, from its constrained greedy outputs on whole trajectories
+"""Held-out figures of a trained model, from its constrained outputs (decoded with its rule) on whole trajectories
 it never saw.
 
 Per axis: exact-bin and within-2-bins accuracy against the majority-class baseline (the training
@@ -23,7 +23,7 @@ from aerialvla.actions import AXES, parse_action_text
 from aerialvla.prompt import build_prompt
 from aerialvla.vla.data import DatasetError, direction
 
-# predict(prompts, rows) -> action texts: the model's greedy outputs for these prompts and the
+# predict(prompts, rows) -> action texts: the model's decoded outputs for these prompts and the
 # images of these rows.
 Predictor = Callable[[Sequence[str], np.ndarray], list[str]]
 

@@ -9,7 +9,7 @@ from aerialvla.actions import action_text, parse_action_text
 from aerialvla.policy import CheckpointError, Observation, load_policy
 from aerialvla.vla.checkpoint import load_checkpoint_policy, load_model, read_meta
 from aerialvla.vla.data import open_runs
-from aerialvla.vla.decoding import ActionGrammar, greedy_actions
+from aerialvla.vla.decoding import ActionGrammar, decode_actions
 from aerialvla.vla.features import cached_features
 from aerialvla.vla.model import image_inputs
 from aerialvla.vla.tokenizer import ExampleEncoder
@@ -52,14 +52,15 @@ def test_policy_flies_real_shard_rows_with_parseable_text_as_training_decoded_th
     meta = read_meta(trained / "checkpoint")
     model, tok, pre = load_model(trained / "checkpoint", meta)
     index = open_runs([tiny_run])
-    chunk = trained / "features" / "chunk-00000.npy"
+    (chunk,) = (trained / "features").glob("*/chunk-00000.npy")  # one folder per curated run
     stamp = chunk.stat().st_mtime_ns
     feats = cached_features(model.model.vision_tower, index, pre, trained / "features", workers=0, progress=False)
     assert chunk.stat().st_mtime_ns == stamp  # the loaded model's tower finds training's cache valid
     enc = ExampleEncoder(tok, model.config.image_token_id, model.config.image_seq_length)
     grammar = ActionGrammar(tok, model.config.text_config.vocab_size)
     ids = [enc.prompt_ids(r["prompt"]) for r in rows]
-    batched = greedy_actions(model, ids, image_inputs(model, features=feats[: len(rows)]), grammar, tok.pad_token_id)
+    batched = decode_actions(model, ids, image_inputs(model, features=feats[: len(rows)]), grammar, tok.pad_token_id,
+                             policy.decode)
     assert batched == texts
 
 
