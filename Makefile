@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 export HF_HUB_OFFLINE := 1
 export TRANSFORMERS_OFFLINE := 1
 
-.PHONY: setup curate train eval test test-all test-lerobot bench clean
+.PHONY: setup curate train flywheel eval test test-all test-lerobot bench clean
 
 setup: $(STAMP)
 
@@ -28,6 +28,12 @@ curate: $(STAMP)
 # runs/train/checkpoint/); an interrupted run resumes, a finished one is reported.
 train: $(STAMP)
 	$(BIN)/aerialvla-data train --resume
+
+# make train's recipe with ROUNDS DAgger rounds after the expert's own flights (round 0): each round's
+# checkpoint flies the training episodes, the expert labels what it reaches, the next trains on all.
+ROUNDS ?= 1
+flywheel: $(STAMP)
+	$(BIN)/aerialvla-data train --resume --rounds $(ROUNDS)
 
 # Records the embedded evaluation set once (data/benchmark/eval/), flies every baseline and, when
 # `make train` wrote runs/train/checkpoint/, that checkpoint; writes runs/eval/report.md. Unchanged

@@ -391,17 +391,55 @@ def _benchmark_training_run(workers: int, progress: bool) -> Path:
     (`sim.simulate.training_recording`), curated with the default preset into runs/benchmark-train/
     (completed stages are skipped), its data card in data_cards/benchmark-train/."""
     from aerialvla.sim.simulate import training_recording
-    from pipeline.run import run_pipeline
-    from stages import all_stages
 
     report = training_recording(DEFAULT_TRAIN_DATA, progress=progress, workers=workers)
     if report.missing:
         raise AerialVLAError(f"the training recording lacks {len(report.missing)} episode(s): {report.summary()}")
-    ctx, header = _context(DEFAULT_TRAIN_DATA, DEFAULT_TRAIN_RUN, None, None, None, None, None, progress)
-    typer.echo(f"curating {DEFAULT_TRAIN_DATA} -> {DEFAULT_TRAIN_RUN} (preset {ctx.config['preset']})", err=True)
+    return _curate_default(DEFAULT_TRAIN_DATA, DEFAULT_TRAIN_RUN, workers, progress,
+                           card_dir=DEFAULT_CARDS / DEFAULT_TRAIN_RUN.name)
+
+
+def _curate_default(source: Path, run: Path, workers: int, progress: bool, *, card_dir: Path | None = None) -> Path:
+    """Curate `source` into `run` with the default config (completed stages are skipped); its card
+    beside it, and copied into `card_dir` when given."""
+    from aerialvla.datacard import write_data_card
+    from pipeline.run import run_pipeline
+    from stages import all_stages
+
+    ctx, header = _context(source, run, None, None, None, None, None, progress)
+    typer.echo(f"curating {source} -> {run} (preset {ctx.config['preset']})", err=True)
     run_pipeline(all_stages(), ctx, workers=workers, progress=progress, header=header, on_stage=_print_stage)
-    _write_cards(ctx.out_dir, DEFAULT_CARDS / DEFAULT_TRAIN_RUN.name)
-    return DEFAULT_TRAIN_RUN
+    if card_dir is not None:
+        _write_cards(ctx.out_dir, card_dir)
+    else:
+        write_data_card(ctx.out_dir, ctx.out_dir)
+    return run
+
+
+def _benchmark_recipe(cfg: Any, recipe: Any, out: Path, *, resume: bool, force: bool, workers: int,
+                      progress: bool) -> Any:
+    """`make train` without --run: the demonstrations, the expert's flights, DAgger rounds
+    (`vla.flywheel`); the last training's report."""
+    from aerialvla.eval.dagger import collect
+    from aerialvla.vla.flywheel import run_recipe
+    from aerialvla.vla.training import train as run_training
+
+    demos = _benchmark_training_run(workers, progress)
+    reports: list[Any] = []
+
+    def say(m: str) -> None:
+        typer.echo(m, err=True)
+
+    def fly(policy: str, data: Path, *, round: int, beta: float, seed: int) -> None:
+        say(collect(policy, data, source=DEFAULT_TRAIN_DATA, workers=workers, progress=progress,
+                    settings_args=dict(round=round, beta=beta, seed=seed)).summary())
+
+    def train_on(c: Any, runs: list[Path], to: Path) -> None:
+        reports.append(run_training(c, runs, to, resume=resume, force=force, progress=progress, log=say))
+
+    run_recipe(recipe, cfg, demos=demos, source=DEFAULT_TRAIN_DATA, final=out,
+               curate=lambda s, r: _curate_default(s, r, workers, progress), collect=fly, train=train_on, log=say)
+    return reports[-1]
 
 
 @app.command()
@@ -425,6 +463,11 @@ def train(
     resume: Annotated[bool, typer.Option("--resume", help="Continue the unfinished run in --out (same config and "
                                          "data), or start one if there is none.")] = False,
     force: Annotated[bool, typer.Option("--force", help="Discard whatever --out holds and start over.")] = False,
+    rounds: Annotated[Optional[int], typer.Option("--rounds", min=0, help="Without --run: DAgger rounds after the "
+                                                  "expert's own flights (round 0), each flown by the previous "
+                                                  "round's checkpoint. Default: the measured recipe's.")] = None,
+    beta: Annotated[Optional[float], typer.Option("--beta", min=0.0, max=1.0, help="Without --run: the expert's "
+                                                  "share of the steps in DAgger rounds >= 1.")] = None,
     workers: WorkersOpt = 2,
     quiet: QuietOpt = False,
 ) -> None:
@@ -441,6 +484,8 @@ def train(
         fail(f"--model must be 'compact' (give --base DIR for a LoRA run), got {model!r}")
     if epochs is not None and minutes is not None:
         fail("give --epochs or --minutes, not both")
+    if run and (rounds is not None or beta is not None):
+        fail("--rounds and --beta choose make train's recipe; with --run, train on the runs given")
     try:
         overrides = load_config_file(config) if config else {}
         if base is not None:
@@ -457,9 +502,15 @@ def train(
                 overrides["micro_batch_size"] = micro if batch_size % micro == 0 else batch_size
         overrides["workers"] = workers
         cfg = resolve(overrides, base=bool(overrides.get("base")))
-        runs = run or [_benchmark_training_run(workers, not quiet)]
-        report = run_training(cfg, runs, out, resume=resume, force=force, progress=not quiet,
-                              log=lambda m: typer.echo(m, err=True))
+        if run:
+            report = run_training(cfg, run, out, resume=resume, force=force, progress=not quiet,
+                                  log=lambda m: typer.echo(m, err=True))
+        else:
+            from aerialvla.vla.flywheel import Recipe
+
+            recipe = Recipe(**{k: v for k, v in (("rounds", rounds), ("beta", beta)) if v is not None})
+            report = _benchmark_recipe(cfg, recipe, out, resume=resume, force=force, workers=workers,
+                                       progress=not quiet)
     except _run_errors() as e:  # without --run the benchmark training set is curated first
         fail(str(e))
     if report.up_to_date:
@@ -475,6 +526,56 @@ def train(
         typer.echo(f"{name}: " + ", ".join(f"{k} exact {a[k]['exact']:.3f} (majority {a[k]['majority_exact']:.3f})" for k in AXES)
                    + f"; LAND P/R {_opt(group['land']['precision'])}/{_opt(group['land']['recall'])}; mirrored hint flips "
                    f"{_opt(h['mirror_flips'])} of {h['frames']} expert-turning lateral frames")
+
+
+@app.command()
+def dagger(
+    policy: Annotated[str, typer.Option("--policy", help="The policy that flies: a checkpoint folder written by "
+                                        "`train` (or a non-privileged baseline, e.g. hint).")],
+    out: Annotated[Path, typer.Option("--out", help="Where the round goes: <map>/<uuid>/ trajectories in the "
+                                      "TravelUAV layout with expert_labels.json, dagger.json, round.json.")],
+    source: Annotated[Path, typer.Option("--source", help="The training episodes to fly (their starts, targets, "
+                                         "scenes and demonstrations). Default: the embedded benchmark's training "
+                                         "set, recorded on first use.")] = DEFAULT_TRAIN_DATA,
+    maps: Annotated[Optional[list[str]], typer.Option("--maps", help="Only these maps (repeat the option).")] = None,
+    episodes: Annotated[Optional[int], typer.Option("--episodes", min=1, help="At most N episodes per map "
+                                                    "(in MAP/UUID order). Default: all.")] = None,
+    beta: Annotated[float, typer.Option("--beta", help="Probability per step that the expert takes the controls "
+                                        "(TravelUAV's dagger_p is 0.4).")] = 0.4,
+    seed: Annotated[int, typer.Option("--seed", help="Seeds who flies each step.")] = 0,
+    round_: Annotated[int, typer.Option("--round", min=0, help="The round's number (names its trajectories).")] = 1,
+    control: Annotated[str, typer.Option("--control", help="paper or release, as `eval`.")] = "paper",
+    decode: Annotated[Optional[str], typer.Option("--decode", help="Override the checkpoint's decoding rule: "
+                                                  "greedy, mode or median.")] = None,
+    workers: WorkersOpt = min(2, _default_workers()),
+    quiet: QuietOpt = False,
+) -> None:
+    """Fly a policy on training episodes with the expert labelling every state it reaches (DAgger).
+
+    Each step the expert flies with probability --beta, and for a few steps after a collision
+    (put back two steps), stuck or no progress. Every flight is recorded in the TravelUAV layout
+    with the expert's labels (expert_labels.json), so `curate --source OUT` makes shards of it
+    and `train --run DEMOS --run ROUND` trains on the aggregate. Never flies a test episode or an
+    unseen-map map. A killed round resumes: finished trajectories are kept."""
+    from aerialvla.eval.control import CONTROL_MODES
+    from aerialvla.eval.dagger import collect
+    from aerialvla.eval.loop import LoopSettings
+
+    if not 0.0 <= beta <= 1.0:
+        fail(f"--beta must be in [0, 1], got {beta}")
+    if control not in CONTROL_MODES:
+        fail(f"unknown --control {control!r}; choose one of {', '.join(CONTROL_MODES)}")
+    try:
+        if source == DEFAULT_TRAIN_DATA:
+            from aerialvla.sim.simulate import training_recording
+
+            training_recording(DEFAULT_TRAIN_DATA, progress=not quiet, workers=workers)
+        report = collect(policy, out, source=source, maps=maps, episodes=episodes, workers=workers,
+                         progress=not quiet, decode=decode,
+                         settings_args=dict(round=round_, beta=float(beta), seed=seed, loop=LoopSettings(control=control)))
+    except _run_errors() as e:
+        fail(str(e))
+    typer.echo(report.summary())
 
 
 def _opt(v: float | None) -> str:
@@ -515,6 +616,9 @@ def eval_command(
     rrd: Annotated[bool, typer.Option("--rrd", help="Also write a Rerun recording per episode (OUT/POLICY/rrd/).")] = False,
     force: Annotated[bool, typer.Option("--force", help="Replace a policy folder holding results of another configuration.")] = False,
     max_steps: Annotated[int, typer.Option("--max-steps", min=1, help="Policy steps before an episode ends (the benchmark's 200).")] = 200,
+    decode: Annotated[Optional[str], typer.Option("--decode", help="Override every checkpoint's decoding rule: greedy "
+                                                  "(digit by digit), mode (the most probable bin of each axis) or "
+                                                  "median (of each axis's distribution over its 99 bins).")] = None,
     connect_timeout: Annotated[float, typer.Option("--connect-timeout", min=0.0, help="Seconds to wait for --airsim to answer.")] = 20.0,
     quiet: QuietOpt = False,
 ) -> None:
@@ -542,7 +646,7 @@ def eval_command(
         results = evaluate(specs, source=source, out=out, splits=splits, per_split=episodes, control=control,
                            preset=preset, workers=workers, seed=seed, airsim=address, client=client, rrd=rrd,
                            force=force, spawn_areas=spawn_areas, progress=not quiet, max_steps=max_steps,
-                           connect_wait_s=connect_timeout)
+                           connect_wait_s=connect_timeout, decode=decode)
     except (AerialVLAError, ValueError) as e:
         fail(str(e))
     errors = 0

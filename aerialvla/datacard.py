@@ -360,6 +360,13 @@ def _composition(run: _Run, contributing: pl.DataFrame) -> str:
             f"Ground-truth path length: min {lengths.min():.1f} m, median {lengths.median():.1f} m, "
             f"max {lengths.max():.1f} m."
         )
+    rounds = m.raw.get("label_rounds")
+    if rounds:  # a DAgger round's source (the label addition): its provenance, per round
+        text += ["Labelled by the expert (DAgger rounds: the policy named by its weights' sha256 flew, the expert "
+                 "labelled every state and flew a share beta of the steps):",
+                 _table(("round", "trajectories", "labelled frames", "frames flown by the expert", "beta", "parent"),
+                        [(k, v["trajectories"], v["frames"], v["expert_frames"], ", ".join(map(str, v["beta"])),
+                          ", ".join(f"`{p[:12]}`" for p in v["parent"])) for k, v in rounds.items()])]
     fates = run.trajectories.group_by("status", "reason").len().sort("status", "reason", nulls_last=True)
     text += ["Trajectories found in the source, by status:",
              _table(("status", "reason", "trajectories"),

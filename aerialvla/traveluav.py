@@ -46,6 +46,10 @@ SCENE_FILE = "scene_objects.json"
 SPAWN_AREA_FILE = "map_spawnarea_info.json"
 MERGED_FILE = "merged_data.json"
 ORI_INFO_FILE = "ori_info.json"
+# Our addition to the layout (DAgger rounds): the expert's label for every image frame's state.
+EXPERT_LABELS_FILE = "expert_labels.json"
+EXPERT_LABELS_FORMAT = "aerialvla-expert-labels"
+EXPERT_LABELS_VERSION = 1
 SCENE_VERSION = 1
 LOG_PERIOD_S = 0.1  # implied by the dataset's folder name "replay_data_log0.1_image0.5" (unverified)
 IMAGE_EVERY = 5  # an image frame every 5th log tick: one action step is one image step
@@ -183,6 +187,12 @@ class TrajectoryWriter:
             raise LayoutError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
         _atomic_write_bytes(self.dir / camera / f"{tick:06d}.png", _png_bytes(np.ascontiguousarray(rgb[..., ::-1])))
 
+    def write_png(self, camera: str, tick: int, png: bytes) -> None:
+        """An RGB view as PNG bytes already encoded (a simulator's reply), written as they are."""
+        if camera not in CAMERAS:
+            raise LayoutError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
+        _atomic_write_bytes(self.dir / camera / f"{tick:06d}.png", png)
+
     def write_depth(self, camera: str, tick: int, depth_m: np.ndarray) -> None:
         if camera not in CAMERAS:
             raise LayoutError(f"unknown camera {camera!r}; expected one of {CAMERAS}")
@@ -214,6 +224,59 @@ class TrajectoryWriter:
                  "position": _vec(o.position, 3), "orientation": _vec(o.orientation, 4), "scale": _vec(o.scale, 3)}
                 for o in objects]
         _atomic_write_bytes(self.dir / SCENE_FILE, _json_bytes({"version": SCENE_VERSION, "objects": rows}))
+
+
+@dataclass(frozen=True)
+class ExpertLabel:
+    """The expert's answer for the state of one image frame: the action to the next image step
+    (dx forward m, dz down m, dpsi rad, in the heading frame of the frame's pose) or LAND, and
+    who flew that step ("expert" or "policy")."""
+
+    tick: int
+    action: tuple[float, float, float]
+    land: bool
+    actor: str
+
+
+def write_expert_labels(folder: Path, provenance: Mapping[str, Any], labels: Sequence[ExpertLabel]) -> None:
+    """`expert_labels.json`: {"format", "version", "provenance": {...}, "frames": [{"tick", "action",
+    "land", "actor"}]}, one entry per image frame in tick order."""
+    frames = [{"tick": int(l.tick), "action": [float(v) for v in l.action], "land": bool(l.land), "actor": str(l.actor)}
+              for l in labels]
+    doc = {"format": EXPERT_LABELS_FORMAT, "version": EXPERT_LABELS_VERSION, "provenance": dict(provenance), "frames": frames}
+    _atomic_write_bytes(Path(folder) / EXPERT_LABELS_FILE, _json_bytes(doc))
+
+
+def read_expert_labels(folder: Path) -> tuple[dict[str, Any], dict[int, ExpertLabel]] | None:
+    """(provenance, tick -> label) of a trajectory folder, None without the file; LayoutError for
+    a file that is not a valid label addition (one line naming what is wrong)."""
+    path = Path(folder) / EXPERT_LABELS_FILE
+    if not path.is_file():
+        return None
+    try:
+        doc = read_json(path)
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as e:
+        raise LayoutError(f"{EXPERT_LABELS_FILE} does not parse: {e}") from None
+    if not isinstance(doc, dict) or doc.get("format") != EXPERT_LABELS_FORMAT:
+        raise LayoutError(f"{EXPERT_LABELS_FILE} is not an {EXPERT_LABELS_FORMAT} file")
+    if doc.get("version") != EXPERT_LABELS_VERSION:
+        raise LayoutError(f"{EXPERT_LABELS_FILE} has version {doc.get('version')!r}, this toolkit reads {EXPERT_LABELS_VERSION}")
+    provenance, frames = doc.get("provenance"), doc.get("frames")
+    if not isinstance(provenance, dict) or not isinstance(frames, list):
+        raise LayoutError(f"{EXPERT_LABELS_FILE} needs a provenance object and a frames list")
+    labels: dict[int, ExpertLabel] = {}
+    for i, f in enumerate(frames):
+        ok = (isinstance(f, dict) and isinstance(f.get("tick"), int) and not isinstance(f["tick"], bool)
+              and f["tick"] >= 0 and isinstance(f.get("action"), list) and len(f["action"]) == 3
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in f["action"])
+              and isinstance(f.get("land"), bool) and f.get("actor") in ("expert", "policy"))
+        if not ok:
+            raise LayoutError(f"{EXPERT_LABELS_FILE} frame {i} is not {{tick >= 0, action [3 finite numbers], "
+                              "land bool, actor expert|policy}")
+        if f["tick"] in labels:
+            raise LayoutError(f"{EXPERT_LABELS_FILE} labels tick {f['tick']} twice")
+        labels[f["tick"]] = ExpertLabel(f["tick"], tuple(float(v) for v in f["action"]), f["land"], f["actor"])  # type: ignore[arg-type]
+    return provenance, labels
 
 
 class EvalEpisodeWriter:

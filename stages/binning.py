@@ -21,7 +21,8 @@ SCHEMA = {
     "bin_dx": pl.Int16, "bin_dz": pl.Int16, "bin_dpsi": pl.Int16, "action_text": pl.String, "land": pl.Boolean,
     "clip_low": pl.List(pl.String), "clip_high": pl.List(pl.String),
 }
-POSES = ["px", "py", "pz", "yaw", "terminal", "next_px", "next_py", "next_pz", "next_yaw"]
+POSES = ["px", "py", "pz", "yaw", "terminal", "next_px", "next_py", "next_pz", "next_yaw", "label_dx", "label_dz",
+         "label_dpsi"]
 
 
 class BinningStage(TrajectoryStage):
@@ -37,8 +38,7 @@ class BinningStage(TrajectoryStage):
         frames = kept_frames(ctx, "geofilter", task.id)
         lands = [bool(poses[f][4]) for f in frames]
         # the zero action of a LAND frame quantizes to the zero bins ("00 49 49"), never clipped
-        values = [(0.0, 0.0, 0.0) if land else body_offsets(poses[f][0:3], poses[f][3], poses[f][5:8], poses[f][8])
-                  for f, land in zip(frames, lands)]
+        values = [(0.0, 0.0, 0.0) if land else _action(poses[f]) for f, land in zip(frames, lands)]
         bins, low, high = quantize(np.array(values, dtype=np.float64).reshape(-1, 3), space)  # one call per trajectory
         hist = np.zeros((3, N_BINS), dtype=np.int64)
         for i in range(3):
@@ -63,3 +63,11 @@ class BinningStage(TrajectoryStage):
                 for ax in AXES}
         clips = {ax: {k: sum(s["clips"][ax][k] for s in summaries) for k in ("low", "high")} for ax in AXES}
         return {"bins": bins, "clips": clips, "land_count": sum(s["land_count"] for s in summaries)}
+
+
+def _action(pose: tuple) -> tuple[float, float, float]:
+    """The label addition's action where the source has one (DAgger), else the motion to the pose
+    one image step later."""
+    if pose[9] is not None:
+        return pose[9], pose[10], pose[11]
+    return body_offsets(pose[0:3], pose[3], pose[5:8], pose[8])

@@ -35,6 +35,7 @@ from stages.sources import plan_sources
 
 FRONT, DOWN = "frontcamera", "downcamera"
 NEXT_FRAME_GAP = "next_frame_gap"
+NO_EXPERT_LABEL = "no_expert_label"
 TRAJECTORIES_FILE = "trajectories.parquet"
 
 SCHEMA: dict[str, pl.DataType] = {
@@ -45,6 +46,7 @@ SCHEMA: dict[str, pl.DataType] = {
     "frames_after": pl.Int32, "terminal": pl.Boolean,
     "next_frame": pl.Int64, "next_px": pl.Float64, "next_py": pl.Float64, "next_pz": pl.Float64, "next_yaw": pl.Float64,
     "yaw_rate_step": pl.Float64, "yaw_rate_imu": pl.Float64, "yaw_rate_imu_source": pl.String,
+    "label_dx": pl.Float64, "label_dz": pl.Float64, "label_dpsi": pl.Float64,  # the label addition's action, or null
     "front_png": pl.String, "down_png": pl.String,
     "target_x": pl.Float64, "target_y": pl.Float64, "target_z": pl.Float64,
     "object_name": pl.String, "description": pl.String, "description_index": pl.Int32,
@@ -122,19 +124,36 @@ class IngestStage(CurationStage):
         try:
             if not tu.is_inside(ctx.source_root, Path(traj_dir)):
                 raise Quarantine("path_escapes_root", f"{p['rel']} resolves outside the source root")
-            rows, traj = _ingest(traj_dir, ctx, task, frames, cfg, land_frames)
+            rows, traj, labelled = _ingest(traj_dir, ctx, task, frames, cfg, land_frames)
         except Quarantine as q:
             rows = [{"frame": t, "frame_index": i, "timestamp_s": t * cfg["log_period_s"], "pose_ok": False,
                      "status": QUARANTINED, "reason": q.reason, "detail": q.detail} for i, t in enumerate(sorted(frames))]
-            traj = _traj_fields(QUARANTINED, q.reason, q.detail, len(rows), 0)
-        return TaskResult(_frame([base | r for r in rows]), {"trajectory": base | traj})
+            traj, labelled = _traj_fields(QUARANTINED, q.reason, q.detail, len(rows), 0), None
+        summary = {"trajectory": base | traj} | ({"labels": labelled} if labelled else {})
+        return TaskResult(_frame([base | r for r in rows]), summary)
 
     def finalize(self, ctx: RunContext, tasks: list[Task], summaries: list[dict[str, Any]]) -> dict[str, Any]:
         rows = [s["trajectory"] for s in summaries]
         df = pl.DataFrame(rows, schema=TRAJECTORY_SCHEMA) if rows else pl.DataFrame(schema=TRAJECTORY_SCHEMA)
         write_parquet_atomic(ctx.out_dir / TRAJECTORIES_FILE, df.sort("traj_id"))
         statuses = df.get_column("status").to_list()
-        return {"trajectories": {"found": len(rows), "kept": statuses.count(KEPT), "quarantined": statuses.count(QUARANTINED)}}
+        out: dict[str, Any] = {"trajectories": {"found": len(rows), "kept": statuses.count(KEPT),
+                                                "quarantined": statuses.count(QUARANTINED)}}
+        rounds: dict[str, dict[str, Any]] = {}
+        for s in summaries:  # DAgger rounds (the label addition): what each contributed, for the card
+            if "labels" in s:
+                lab = s["labels"]
+                r = rounds.setdefault(str(lab["round"]), {"trajectories": 0, "frames": 0, "expert_frames": 0,
+                                                          "beta": set(), "parent": set()})
+                r["trajectories"] += 1
+                r["frames"] += lab["frames"]
+                r["expert_frames"] += lab["expert_frames"]
+                r["beta"].add(lab["beta"])
+                r["parent"].add(lab["parent"])
+        if rounds:
+            out["label_rounds"] = {k: v | {"beta": sorted(v["beta"]), "parent": sorted(v["parent"])}
+                                   for k, v in sorted(rounds.items(), key=lambda kv: int(kv[0]))}
+        return out
 
 
 def _traj_fields(status: str, reason: str | None, detail: str | None, n: int, kept: int, **extra: Any) -> dict[str, Any]:
@@ -229,7 +248,8 @@ def _pose_error(lt: tu.LogTick, tol: float) -> tuple[str, str] | None:
 
 
 def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[str, list[tu.TickFile]]],
-            cfg: Mapping[str, Any], land_frames: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+            cfg: Mapping[str, Any], land_frames: int
+            ) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any] | None]:
     p = task.payload
     folder = Path(traj_dir)
     try:
@@ -240,6 +260,10 @@ def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[s
         descriptions = tu.read_descriptions(folder)
     except LayoutError as e:
         raise Quarantine("no_description", str(e)) from None
+    try:
+        addition = tu.read_expert_labels(folder)
+    except LayoutError as e:
+        raise Quarantine("bad_expert_labels", str(e)) from None
     if not frames:
         raise Quarantine("too_few_frames", "no image frames found in any camera folder")
     target = snap_target(target, [tu.SpawnArea(**a) for a in p.get("spawn_areas", [])])
@@ -279,6 +303,13 @@ def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[s
 
     # Anchors: pose-valid image frames, in order; the last land_frames of them are terminal.
     anchors = [r for r in rows if r["pose_ok"]]
+    labelled = None
+    if addition is not None:
+        _apply_labels(anchors, addition[1], step_s)
+        provenance, labels = addition
+        labelled = {"round": provenance.get("round"), "beta": provenance.get("beta"), "parent": provenance.get("parent"),
+                    "frames": len(labels), "expert_frames": sum(1 for l in labels.values() if l.actor == "expert")}
+        anchors = []
     for i, r in enumerate(anchors):
         r["frames_after"] = after = len(anchors) - 1 - i
         r["terminal"] = is_terminal(after, land_frames)
@@ -309,7 +340,25 @@ def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[s
             detail = "every image frame is quarantined or dropped: " + ", ".join(f"{c} {n}" for c, n in sorted(causes.items()))
     traj = _traj_fields(status, reason, detail, len(rows), len(kept),
                         difficulty=difficulty, gt_path_length_m=gt_len, object_name=object_name, description=descriptions[d_index])
-    return rows, traj
+    return rows, traj, labelled
+
+
+def _apply_labels(anchors: list[dict[str, Any]], labels: Mapping[int, tu.ExpertLabel], step_s: float) -> None:
+    """A trajectory with the label addition (a DAgger round): every frame's action and LAND are
+    the expert's answer for its state, not the motion flown after it (which may be the policy's),
+    so no next pose is needed; a frame the addition does not label is dropped."""
+    for i, r in enumerate(anchors):
+        r["frames_after"] = len(anchors) - 1 - i
+        label = labels.get(r["frame"])
+        if label is None:
+            r["terminal"] = False
+            if r["status"] == KEPT:
+                r |= {"status": DROPPED, "reason": NO_EXPERT_LABEL,
+                      "detail": f"{tu.EXPERT_LABELS_FILE} has no label for tick {r['frame']}"}
+            continue
+        dx, dz, dpsi = label.action
+        r |= {"terminal": label.land, "label_dx": dx, "label_dz": dz, "label_dpsi": dpsi,
+              "yaw_rate_step": 0.0 if label.land else dpsi / step_s}
 
 
 def _pose_columns(lt: tu.LogTick, yaw: float, rate: tuple[float, str]) -> dict[str, Any]:

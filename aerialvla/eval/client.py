@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from aerialvla.errors import SimulatorError, SimulatorLost, SimulatorUnreachable
+from aerialvla.geometry import yaw_of
 from aerialvla.traveluav import SceneObjectSpec, make_log_record
 
 FRONT_CAMERA, DOWN_CAMERA = "FrontCamera", "DownCamera"  # the benchmark's settings.json names
@@ -206,6 +207,15 @@ class AirSimLink:
         ym = a.YawMode(False, math.degrees(yaw))
         self._call(lambda: self.client.moveByVelocityAsync(vx, vy, vz, duration_s, a.DrivetrainType.MaxDegreeOfFreedom,
                                                            ym).get())
+
+    def place(self, position: Sequence[float], orientation: Sequence[float]) -> Sample:
+        """Put the vehicle at a pose, at rest (collisions ignored), and hover one log tick, so the
+        next state sample has a later timestamp than the last; the state after it."""
+        a = self.airsim
+        pose = a.Pose(a.Vector3r(*position), a.Quaternionr(*orientation))
+        self._call(lambda: self.client.simSetVehiclePose(pose, True))
+        self.move(0.0, 0.0, 0.0, TICK_NS / 1e9, yaw_of(orientation))
+        return self.sample()
 
     def rotate_to(self, yaw: float) -> None:
         self._call(lambda: self.client.rotateToYawAsync(math.degrees(yaw)).get())

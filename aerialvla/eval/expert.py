@@ -77,7 +77,9 @@ class ExpertPolicy(Policy):
     # ------------------------------------------------------------------ planning
 
     def _make_plan(self, p: NDArray, *, airborne: bool) -> NDArray | None:
-        altitude = max(self.altitude, -p[2]) if airborne else self.altitude
+        # airborne (within 2 m of cruise, see `label`): at the current height, so the new plan does
+        # not begin with a short vertical leg the drone may never be within REACH_M of
+        altitude = float(-p[2]) if airborne else self.altitude
         for extra in range(EXTRA_CLIMBS + 1):
             try:
                 plan = plan_path(self.world, p, self.goal, altitude=altitude + extra * CLIMB_STEP_M,
@@ -110,10 +112,22 @@ class ExpertPolicy(Policy):
     # ------------------------------------------------------------------ acting
 
     def act(self, observation: Observation) -> str:
-        if self.world is None or observation.position is None or observation.orientation is None:
+        if observation.position is None or observation.orientation is None:
             raise PolicySpecError("the expert is privileged: it needs the pose at every step")
-        p = np.asarray(observation.position, dtype=np.float64)
-        yaw = yaw_of(observation.orientation)
+        values, land = self.label(observation.position, observation.orientation)
+        if land:
+            return LAND
+        bins, _, _ = quantize(list(values), self.space)
+        return action_text(bins, False)
+
+    def label(self, position: tuple[float, float, float], orientation: tuple[float, float, float, float]
+              ) -> tuple[tuple[float, float, float], bool]:
+        """The action (dx, dz, dpsi) in the heading frame of `position`, and whether to land; the
+        plan follows every pose it is asked about, so a caller asks in flight order."""
+        if self.world is None:
+            raise PolicySpecError("the expert is privileged: it needs the episode's scene (reset first)")
+        p = np.asarray(position, dtype=np.float64)
+        yaw = yaw_of(orientation)
         if self.plan is None:
             self.plan = self._make_plan(p, airborne=False)
             if self.plan is None:
@@ -125,7 +139,7 @@ class ExpertPolicy(Policy):
                 self.plan, self.k = plan, 0
                 self._advance(p)
         if self.k >= len(self.plan) - 1:
-            return LAND
+            return (0.0, 0.0, 0.0), True
         a, b, t, _ = self._segment(p)
         length = float(np.linalg.norm(b - a))
         carrot = a + (b - a) * min(1.0, max(t, 0.0) + STEP_M / length)
@@ -133,12 +147,9 @@ class ExpertPolicy(Policy):
         dz = float(np.clip(fz, -5.0, 5.0))
         h = math.hypot(fx, fy)
         if h < VERTICAL_M:
-            dx, dpsi = 0.0, self._facing(p, yaw)
-        else:
-            err = math.atan2(fy, fx)
-            dx, dpsi = (0.0, err) if abs(err) > ALIGN_RAD else (min(h, 5.0), err)
-        bins, _, _ = quantize([dx, dz, dpsi], self.space)
-        return action_text(bins, False)
+            return (0.0, dz, self._facing(p, yaw)), False
+        err = math.atan2(fy, fx)
+        return ((0.0, dz, err) if abs(err) > ALIGN_RAD else (min(h, 5.0), dz, err)), False
 
     def _facing(self, p: NDArray, yaw: float) -> float:
         """On a vertical leg, turn towards the next horizontal leg (or, on the last, the target)."""

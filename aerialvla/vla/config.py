@@ -5,12 +5,14 @@ overrides from a TOML or JSON file and the command line, and the identity a resu
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from aerialvla.errors import ConfigError
+from aerialvla.vla.decoding import DECODE_RULES, DEFAULT_DECODE
 from pipeline.hashing import stable_hash
 
 
@@ -51,14 +53,21 @@ class TrainConfig:
     repeat_turn: int = 4  # a frame whose expert turns (|dpsi bin - 49| >= 2) appears this often per epoch
     repeat_land: int = 3  # a LAND frame appears this often per epoch
     turn_dpsi_weight: float = 2.0  # loss weight of the yaw digits on turning frames
+    # per --run, in order: how often its frames appear per epoch (demonstrations beside DAgger
+    # rounds); empty: 1 each. A fraction keeps a seeded part of the run's frames.
+    run_weights: tuple[float, ...] = ()
     # CPU threads of the training process: on a shared 2-core machine one thread is faster than
     # two fighting for the cores (see README); part of the identity, as it can change the last bits
     threads: int = 1
     # bookkeeping (does not change the weights)
+    decode: str = DEFAULT_DECODE  # how the checkpoint's policy turns the model's output into action text
     workers: int = 2
     checkpoint_every: int = 100  # optimizer steps between resumable states
     log_every: int = 10
     max_val_frames: int | None = None  # validate on at most this many frames per split (seeded choice)
+    # a folder the frozen tower's features are cached in per curated run, shared by trainings on
+    # the same runs (None: OUT/features); the features are the same whichever folder holds them
+    feature_cache: str | None = None
 
     def __post_init__(self) -> None:
         if self.model not in ("compact", "base"):
@@ -85,6 +94,10 @@ class TrainConfig:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.threads < 1:
             raise ConfigError(f"threads must be at least 1, got {self.threads}")
+        if self.decode not in DECODE_RULES:
+            raise ConfigError(f"unknown decode rule {self.decode!r}; known: {', '.join(DECODE_RULES)}")
+        if any(not (math.isfinite(w) and w >= 0) for w in self.run_weights) or (self.run_weights and not any(self.run_weights)):
+            raise ConfigError(f"run_weights must be finite, >= 0 and not all 0, got {list(self.run_weights)}")
         if self.workers < 0:
             raise ConfigError(f"workers must be >= 0, got {self.workers}")
 
@@ -100,13 +113,14 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["lora_modules"] = list(self.lora_modules)
+        d["run_weights"] = list(self.run_weights)
         return d
 
     def identity(self) -> str:
-        """Hash of everything that changes the trained weights (not workers, logging, or how often
-        a resumable state is saved)."""
+        """Hash of everything that changes the trained weights (not the decode rule, workers,
+        logging, or how often a resumable state is saved)."""
         d = self.to_dict()
-        for k in ("workers", "checkpoint_every", "log_every"):
+        for k in ("decode", "workers", "checkpoint_every", "log_every", "feature_cache"):
             d.pop(k)
         return stable_hash(d)
 
@@ -154,9 +168,13 @@ def _typed(key: str, value: Any) -> Any:
         return value
     if kind == "strs" and isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
         return tuple(value)
-    raise ConfigError(f"training config key {key!r} must be {kind.replace('strs', 'a list of strings')}, got {value!r}")
+    if kind == "floats" and isinstance(value, (list, tuple)) and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        return tuple(float(v) for v in value)
+    raise ConfigError(f"training config key {key!r} must be {kind.replace('strs', 'a list of strings').replace('floats', 'a list of numbers')}, got {value!r}")
 
 
 _KINDS = {f.name: {int: "int", float: "float", str: "str", tuple: "strs"}.get(type(f.default), "")
           for f in dataclasses.fields(TrainConfig)}
-_KINDS.update({"base": "str?", "minutes": "float?", "max_val_frames": "int?"})
+_KINDS.update({"base": "str?", "minutes": "float?", "max_val_frames": "int?", "feature_cache": "str?",
+               "run_weights": "floats"})

@@ -69,6 +69,7 @@ class ShardIndex:
     preset: str
     files: list[ShardFile]
     labels: pl.DataFrame  # LABEL_COLUMNS + row, file, row_group
+    run_rows: dict[str, tuple[int, int]]  # run as given -> its rows [first, end)
 
     @property
     def dataset_hash(self) -> str:
@@ -88,8 +89,12 @@ def open_runs(runs: Sequence[Path]) -> ShardIndex:
     presets: dict[str, str] = {}  # shard -> the action preset its metadata records
     owner: dict[str, str] = {}  # trajectory -> the run holding it
     next_row = 0
+    run_rows: dict[str, tuple[int, int]] = {}
     for run in runs:
         run = Path(run)
+        first_row = next_row
+        if str(run) in run_rows:
+            raise DatasetError(f"run {run} is given twice")
         if not run.is_dir():
             raise DatasetError(f"run folder {run} does not exist")
         problems, _ = validate_run(run)
@@ -114,13 +119,14 @@ def open_runs(runs: Sequence[Path]) -> ShardIndex:
                                              file=pl.lit(fid, pl.Int32), row_group=pl.Series(group)))
             _check_action_texts(table, path)
             next_row += n
+        run_rows[str(run)] = (first_row, next_row)
         for traj in sorted(set(pl.concat(frames[-len(shards):]).get_column("traj_id").to_list())):
             if owner.setdefault(traj, str(run)) != str(run):
                 raise DatasetError(f"trajectory {traj} is in two runs: {owner[traj]} and {run}")
     if len(set(presets.values())) > 1:
         raise DatasetError(f"the shards were curated with different action presets: {sorted(set(presets.values()))}")
     labels = pl.concat(frames, how="vertical")
-    return ShardIndex(tuple(str(r) for r in runs), manifests, next(iter(presets.values())), files, labels)
+    return ShardIndex(tuple(str(r) for r in runs), manifests, next(iter(presets.values())), files, labels, run_rows)
 
 
 def _check_action_texts(table: pl.DataFrame, path: Path) -> None:
@@ -148,26 +154,47 @@ def held_out_trajectories(traj_ids: Sequence[str], fraction: float, seed: int) -
     return set(ranked[:n])
 
 
+def demonstration_of(traj_id: pl.Expr) -> pl.Expr:
+    """The demonstration a trajectory comes from: a DAgger round's trajectory is named after the
+    one it flew (`<map>/<uuid>-r<round>`, `eval.dagger.dagger_uuid`), a demonstration after itself."""
+    return traj_id.str.replace(r"-r\d+$", "")
+
+
 def split_rows(labels: pl.DataFrame, fraction: float, seed: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """(training row ids, {validation group: row ids}); groups: "val" and each test split present."""
-    train = labels.filter(pl.col("split") == "train")
-    held = held_out_trajectories(train.get_column("traj_id").to_list(), fraction, seed)
-    in_held = pl.col("traj_id").is_in(sorted(held))
+    """(training row ids, {validation group: row ids}); groups: "val" and each test split present.
+
+    Validation holds out whole demonstrations; the DAgger trajectories flown from a held-out
+    demonstration's episode are left out of training too (they show its scene), and not validated on."""
+    train = labels.filter(pl.col("split") == "train").with_columns(demo=demonstration_of(pl.col("traj_id")))
+    held = held_out_trajectories(train.get_column("demo").to_list(), fraction, seed)
+    in_held = pl.col("demo").is_in(sorted(held))
     groups: dict[str, np.ndarray] = {}
     if held:
-        groups[VAL_SPLIT] = train.filter(in_held).get_column("row").to_numpy()
+        groups[VAL_SPLIT] = train.filter(in_held & (pl.col("traj_id") == pl.col("demo"))).get_column("row").to_numpy()
     for split in sorted(set(labels.get_column("split").to_list()) - {"train"}):
         groups[split] = labels.filter(pl.col("split") == split).get_column("row").to_numpy()
     return train.filter(~in_held).get_column("row").to_numpy(), groups
 
 
-def repeats(labels: pl.DataFrame, rows: np.ndarray, repeat_turn: int, repeat_land: int) -> np.ndarray:
+def repeats(labels: pl.DataFrame, rows: np.ndarray, repeat_turn: int, repeat_land: int,
+            run_weights: Sequence[float] = (), run_rows: Sequence[tuple[int, int]] = (), seed: int = 0) -> np.ndarray:
     """How often each of `rows` appears per epoch: turning frames repeat_turn times, LAND frames
-    repeat_land times (the larger when both), others once."""
+    repeat_land times (the larger when both), others once; then times its run's weight (the
+    `run_weights` of the runs in `run_rows` order), a fractional part taken by a seeded draw per row
+    (a weight 0.5 keeps about half of a run's rows once, the same half every epoch)."""
     sub = labels[rows.tolist()] if len(rows) else labels.clear()
     r = np.ones(len(rows), dtype=np.int64)
     r = np.where(direction(sub.get_column("bin_dpsi").to_numpy()) != 0, np.maximum(r, repeat_turn), r)
-    return np.where(sub.get_column("land").to_numpy(), np.maximum(r, repeat_land), r)
+    r = np.where(sub.get_column("land").to_numpy(), np.maximum(r, repeat_land), r)
+    if not run_weights:
+        return r
+    weight = np.ones(len(rows), dtype=np.float64)
+    for w, (lo, hi) in zip(run_weights, run_rows):
+        weight[(rows >= lo) & (rows < hi)] = w
+    scaled = r * weight
+    whole = np.floor(scaled)
+    u = np.random.default_rng([seed, 0x5EED]).random(len(rows))
+    return (whole + (u < scaled - whole)).astype(np.int64)
 
 
 def epoch_plan(labels: pl.DataFrame, rows: np.ndarray, counts: np.ndarray, *, seed: int, epoch: int,

@@ -35,6 +35,7 @@ from aerialvla.vla.data import (
 )
 from aerialvla.vla.tower import EfficientNetLiteTower, backbone, backbone_features
 from pipeline.atomic import write_bytes_atomic, write_json_atomic
+from pipeline.hashing import stable_hash
 
 CHUNK = 1024
 BATCH = 32  # CHUNK is a multiple: a chunk is whole batches
@@ -80,11 +81,29 @@ def _save_npy(path: Path, array: np.ndarray) -> None:
 
 def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess: ImagePreprocessor, folder: Path, *,
                     workers: int, progress: bool) -> torch.Tensor:
-    """(rows, tokens, channels) float16 features of every row of `index`, by row id."""
+    """(rows, tokens, channels) float16 features of every row of `index`, by row id.
+
+    Cached per curated run, in `folder/<key>/` with key = sha256 of what the features depend on
+    (tower, preprocessing, the run's manifest), so trainings on the same runs (other seeds, other
+    recipes, a DAgger round added) share them."""
     n = index.labels.height
-    meta = {"tower": tower_hash(tower), "preprocess": preprocess.to_hf(), "dataset": index.dataset_hash, "rows": n,
-            "chunk": CHUNK}
-    folder = Path(folder)
+    features: torch.Tensor | None = None
+    for run in index.runs:
+        lo, hi = index.run_rows[run]
+        meta = {"tower": tower_hash(tower), "preprocess": preprocess.to_hf(), "run": index.manifests[run],
+                "rows": hi - lo, "chunk": CHUNK}
+        part = _run_features(tower, index, preprocess, Path(folder) / stable_hash(meta)[:24], meta, lo, hi,
+                             workers=workers, progress=progress)
+        if features is None:
+            features = torch.empty((n, *part.shape[1:]), dtype=torch.float16)  # one copy in memory
+        features[lo:hi] = part
+    assert features is not None
+    return features
+
+
+def _run_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess: ImagePreprocessor, folder: Path,
+                  meta: dict, lo: int, hi: int, *, workers: int, progress: bool) -> torch.Tensor:
+    n = hi - lo
     meta_path = folder / "meta.json"
     if not meta_path.is_file() or json.loads(meta_path.read_text()) != meta:
         shutil.rmtree(folder, ignore_errors=True)
@@ -92,7 +111,7 @@ def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess:
     chunks = [(c, folder / f"chunk-{c:05d}.npy") for c in range((n + CHUNK - 1) // CHUNK)]
     todo = [(c, p) for c, p in chunks if not p.is_file()]
     if todo:
-        rows = np.concatenate([np.arange(c * CHUNK, min(n, (c + 1) * CHUNK)) for c, _ in todo])
+        rows = lo + np.concatenate([np.arange(c * CHUNK, min(n, (c + 1) * CHUNK)) for c, _ in todo])
         tower.eval()  # the backbone is always in eval mode; this also sets the rest
         batches = image_loader(FeatureBatches(index.files, rows, BATCH, preprocess, tower), workers)
         bar = tqdm(total=len(rows), desc="features", unit="frame", disable=not progress, file=sys.stderr)
@@ -109,7 +128,7 @@ def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess:
                 pending, pending_rows, k = [], 0, k + 1
         bar.close()
     first = np.load(chunks[0][1])
-    features = torch.empty((n, *first.shape[1:]), dtype=torch.float16)  # filled chunk by chunk: one copy in memory
+    features = torch.empty((n, *first.shape[1:]), dtype=torch.float16)
     for c, path in chunks:
         features[c * CHUNK:min(n, (c + 1) * CHUNK)] = torch.from_numpy(first if c == 0 else np.load(path))
     return features

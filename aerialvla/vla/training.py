@@ -53,7 +53,7 @@ from aerialvla.vla.data import (
     repeats,
     split_rows,
 )
-from aerialvla.vla.decoding import ActionGrammar, greedy_actions
+from aerialvla.vla.decoding import ActionGrammar, decode_actions
 from aerialvla.vla.features import cached_features
 from aerialvla.vla.model import (
     base_model,
@@ -228,7 +228,11 @@ class Trainer:
         llava = llava_of(model)
         self.encoder = ExampleEncoder(tokenizer, llava.config.image_token_id, llava.config.image_seq_length)
         self._examples: dict[int, Example] = {}
-        self.counts = repeats(labels, self.train_rows, cfg.repeat_turn, cfg.repeat_land)
+        if cfg.run_weights and len(cfg.run_weights) != len(index.runs):
+            raise TrainingRunError(f"run_weights has {len(cfg.run_weights)} weight(s) for {len(index.runs)} run(s) "
+                                   f"({', '.join(index.runs)}): give one per --run, in order")
+        self.counts = repeats(labels, self.train_rows, cfg.repeat_turn, cfg.repeat_land, cfg.run_weights,
+                              [index.run_rows[r] for r in index.runs], cfg.seed)
         self.samples_per_epoch = int(self.counts.sum())
         self.steps_per_epoch = self.samples_per_epoch // cfg.batch_size
         if self.steps_per_epoch < 1:
@@ -246,8 +250,9 @@ class Trainer:
 
     def prepare_features(self) -> None:
         if self.cfg.cached_features:
+            folder = Path(self.cfg.feature_cache) if self.cfg.feature_cache else self.out / "features"
             self.features = cached_features(self.model.model.vision_tower, self.index, self.preprocess,
-                                            self.out / "features", workers=self.cfg.workers, progress=self.progress)
+                                            folder, workers=self.cfg.workers, progress=self.progress)
 
     def images(self, rows: np.ndarray, pixel_values: torch.Tensor | None = None) -> dict[str, Any]:
         if self.features is not None:
@@ -449,7 +454,8 @@ def _train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool, force
 
 
 def final_validation(trainer: Trainer) -> dict[str, Any]:
-    """Figures of every validation group (`aerialvla.vla.validation`) from constrained greedy decoding."""
+    """Figures of every validation group (`aerialvla.vla.validation`), decoded with the config's rule
+    (the one the checkpoint flies with)."""
     model, cfg = trainer.model, trainer.cfg
     model.eval()
     llava = llava_of(model)
@@ -461,7 +467,8 @@ def final_validation(trainer: Trainer) -> dict[str, Any]:
         out: list[str] = []
         for i in range(0, len(prompts), VAL_BATCH):
             ids = [trainer.encoder.prompt_ids(p) for p in prompts[i:i + VAL_BATCH]]
-            out += greedy_actions(model, ids, trainer.images(rows[i:i + VAL_BATCH]), grammar, trainer.tokenizer.pad_token_id)
+            out += decode_actions(model, ids, trainer.images(rows[i:i + VAL_BATCH]), grammar,
+                                  trainer.tokenizer.pad_token_id, cfg.decode)
             bar.update(len(ids))
         return out
 

@@ -169,3 +169,38 @@ def test_index_reads_labels_not_images(tiny_run):
     manifest = json.loads((tiny_run / "manifest.json").read_text())
     assert manifest["totals"]["kept"] == ix.labels.height
     assert ix.labels.filter(pl.col("split") == "test_seen").height == N_FRAMES
+
+
+def test_run_weights_scale_each_runs_frames_per_epoch(tiny_run):
+    ix = open_runs([tiny_run])
+    rows = np.arange(ix.labels.height)
+    base = repeats(ix.labels, rows, 8, 3)
+    lo, hi = 10, 30  # two pretend runs: rows [0, 10) and [10, 30), the rest outside both keep weight 1
+    counts = repeats(ix.labels, rows, 8, 3, (2.0, 0.0), [(0, lo), (lo, hi)], seed=0)
+    assert (counts[:lo] == 2 * base[:lo]).all() and (counts[lo:hi] == 0).all() and (counts[hi:] == base[hi:]).all()
+    half = repeats(ix.labels, rows, 1, 1, (0.5,), [(0, ix.labels.height)], seed=4)
+    assert set(half.tolist()) == {0, 1} and 0 < half.sum() < ix.labels.height
+    assert (half == repeats(ix.labels, rows, 1, 1, (0.5,), [(0, ix.labels.height)], seed=4)).all()  # the same half
+
+
+def test_validation_keeps_dagger_trajectories_of_held_out_demonstrations_out_of_training():
+    """A DAgger round's trajectory `<map>/<uuid>-r<round>` shows its demonstration's scene: when the
+    demonstration is held out, the round's trajectory is not trained on (and not validated on)."""
+    demos = [f"M/d{i}" for i in range(10)]
+    ids = demos + [f"{d}-r0" for d in demos] + [f"{d}-r1" for d in demos[:5]]
+    labels = pl.DataFrame({"traj_id": ids, "split": ["train"] * len(ids)}).with_row_index("row").with_columns(
+        pl.col("row").cast(pl.Int64))
+    held = held_out_trajectories(demos, 0.2, 0)
+    train, groups = split_rows(labels, 0.2, 0)
+    assert set(labels[groups["val"].tolist()].get_column("traj_id")) == held
+    trained = set(labels[train.tolist()].get_column("traj_id"))
+    assert not any(t.removesuffix("-r0").removesuffix("-r1") in held for t in trained)
+    assert len(train) == len(ids) - sum(1 for t in ids if t.split("-r")[0] in held)
+    # the demonstrations alone hold out the same trajectories: adding rounds does not move validation
+    alone, alone_groups = split_rows(labels.filter(pl.col("traj_id").is_in(demos)), 0.2, 0)
+    assert (alone_groups["val"] == groups["val"]).all()
+
+
+def test_a_run_given_twice_is_refused(tiny_run):
+    with pytest.raises(DatasetError, match="given twice"):
+        open_runs([tiny_run, tiny_run])
