@@ -44,6 +44,17 @@ def fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+def _check_out_path(path: Path, option: str, *, folder: bool = True) -> None:
+    """Before any work: `path` can be written as a folder (`folder`) or a file, so a run is not
+    left half-made by an existing file where a folder goes, a folder where a file goes, or a path
+    under a file."""
+    if path.exists() and path.is_dir() != folder:
+        fail(f"{option} {path} is {'a file, not a folder' if folder else 'a folder, not a file'}")
+    parent = next((p for p in path.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        fail(f"{option} {path} cannot be made: {parent} is not a folder")
+
+
 def _default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
@@ -89,7 +100,10 @@ def recorded_path(path: Path) -> str:
 
 
 def _context(source: Path | None, out: Path | None, config: Path | None, preset: str | None,
-             splits: Path | None, spawn_areas: Path | None, license: str | None, progress: bool) -> tuple[Any, dict[str, Any]]:
+             splits: Path | None, spawn_areas: Path | None, license: str | None, progress: bool,
+             card_dir: Path | None = None) -> tuple[Any, dict[str, Any]]:
+    """The run's context and manifest header, every input checked before --out is made;
+    `card_dir`: the folder the data card's folder (CARD_DIR/NAME) goes in, checked too."""
     from aerialvla.config import load_config_file, resolve
     from aerialvla.run_manifest import header
     from pipeline.stage import RunContext
@@ -101,14 +115,22 @@ def _context(source: Path | None, out: Path | None, config: Path | None, preset:
     if license:
         overrides["dataset"] = {**overrides.get("dataset", {}), "license": license}
     cfg = resolve(overrides)  # a bad preset or config fails here, before any source is prepared
-    for label, path in (("splits folder", splits), ("spawn-area table", spawn_areas)):
+    for label, path, kind in (("splits folder", splits, "folder"), ("spawn-area table", spawn_areas, "file")):
         if path is not None and not path.exists():
             fail(f"{label} {path} does not exist")
+        if path is not None and path.is_dir() != (kind == "folder"):
+            fail(f"{label} {path} is not a {kind}")
     if source is None:
         source = _embedded_source(progress)
     check_source(source)
     cfg["name"] = cfg["name"] or source.resolve().name
-    out = (out or DEFAULT_RUNS / cfg["name"]).resolve()
+    out = out or DEFAULT_RUNS / cfg["name"]
+    _check_out_path(out, "--out")
+    if card_dir is not None:
+        from aerialvla.datacard import card_folder
+
+        _check_out_path(card_folder(card_dir, cfg["name"]), "--card-dir")
+    out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     inputs = {"splits_dir": str(splits.resolve()) if splits else None,
               "spawn_areas": str(spawn_areas.resolve()) if spawn_areas else None}
@@ -188,19 +210,20 @@ def curate(
 
     With `--executor ray` the per-trajectory chains and the shard tasks run as Ray tasks, on a Ray
     started here or on the cluster at `--ray-address`; the bytes written are the same."""
+    from aerialvla.datacard import card_folder
     from aerialvla.run_manifest import RunManifest
     from pipeline.run import run_pipeline
     from stages import all_stages
 
     try:
         _check_executor(executor, ray_address, ray_root)
-        ctx, header = _context(source, out, config, preset, splits, spawn_areas, license, not quiet)
+        ctx, header = _context(source, out, config, preset, splits, spawn_areas, license, not quiet, card_dir)
         stages = all_stages()
         with _open_executor(executor, workers, ray_address, ray_retries, ray_timeout, ray_root, ctx, stages) as ex:
             typer.echo(f"curating {header['dataset']['source']} -> {ctx.out_dir} (preset {ctx.config['preset']}, "
                        f"{ex.describe()})", err=True)
             report = run_pipeline(stages, ctx, executor=ex, progress=not quiet, header=header, on_stage=_print_stage)
-        card = _write_cards(ctx.out_dir, card_dir / ctx.config["name"])
+        card = _write_cards(ctx.out_dir, card_folder(card_dir, ctx.config["name"]))
         m = RunManifest.from_json(report.manifest)
     except _run_errors() as e:
         fail(str(e))
@@ -268,9 +291,18 @@ def inspect(
 
 @app.command()
 def validate(run: Annotated[Path, typer.Argument(help="A run folder written by `curate`.")]) -> None:
-    """Check a run: shard hashes, schemas and count reconciliation (exit 1 on any mismatch)."""
+    """Check a run: shard hashes, schemas and count reconciliation (exit 1 on any mismatch, 2 when
+    RUN is no run folder at all)."""
+    from aerialvla.run_manifest import MANIFEST_FILE
     from aerialvla.validate import validate_run
 
+    # bad input (exit 2), not a run that fails the checks (exit 1)
+    if not run.exists():
+        fail(f"run folder {run} does not exist")
+    if not run.is_dir():
+        fail(f"{run} is a file, not a run folder")
+    if not (run / MANIFEST_FILE).exists():
+        fail(f"{run} holds no {MANIFEST_FILE}: not a run folder written by `curate`")
     problems, checked = validate_run(run)
     for p in problems:
         typer.echo(f"FAIL {p}", err=True)
@@ -292,6 +324,8 @@ def viz(
     """Write a Rerun recording (.rrd, no viewer needed) of the geometry filter's decisions."""
     from aerialvla.viz import write_recording
 
+    if out is not None:  # the default lies in RUN, which the manifest check covers
+        _check_out_path(out, "--out", folder=False)
     try:
         path = write_recording(run, out or run / "geofilter.rrd", source_root=source, max_frames=max_frames)
     except (AerialVLAError, FileNotFoundError) as e:
@@ -305,11 +339,13 @@ def card(
     card_dir: Annotated[Optional[Path], typer.Option("--card-dir", help="Default: data_cards/NAME.")] = None,
 ) -> None:
     """Regenerate the data card of a run from its manifest and ledger."""
+    from aerialvla.datacard import card_folder
     from aerialvla.run_manifest import RunManifest
 
     try:
-        name = RunManifest.load(run).dataset.name
-        path = _write_cards(run, card_dir or DEFAULT_CARDS / name)
+        folder = card_dir or card_folder(DEFAULT_CARDS, RunManifest.load(run).dataset.name)
+        _check_out_path(folder, "--card-dir")
+        path = _write_cards(run, folder)
     except (AerialVLAError, FileNotFoundError) as e:
         fail(f"{run} is not a completed run: {e}")
     typer.echo(f"wrote {path}")
@@ -373,6 +409,7 @@ def simulate(
 
     if profile not in PROFILES:
         fail(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    _check_out_path(out, "--out")
     try:
         report = run_simulation(out, maps or list(DEFAULT_MAPS), episodes, seed, workers, not quiet,
                                 profile=PROFILES[profile], splits=split, images=images)
@@ -420,8 +457,10 @@ def _benchmark_recipe(cfg: Any, recipe: Any, out: Path, *, resume: bool, force: 
                       progress: bool) -> Any:
     """`make train` without --run: the demonstrations, the expert's flights, DAgger rounds
     (`vla.flywheel`); the last training's report."""
+    from dataclasses import replace
+
     from aerialvla.eval.dagger import collect
-    from aerialvla.vla.flywheel import run_recipe
+    from aerialvla.vla.flywheel import RECIPE_FEATURES, run_recipe
     from aerialvla.vla.training import train as run_training
 
     demos = _benchmark_training_run(workers, progress)
@@ -437,6 +476,8 @@ def _benchmark_recipe(cfg: Any, recipe: Any, out: Path, *, resume: bool, force: 
     def train_on(c: Any, runs: list[Path], to: Path) -> None:
         reports.append(run_training(c, runs, to, resume=resume, force=force, progress=progress, log=say))
 
+    if cfg.feature_cache is None:  # every round's training reuses the features of the runs before it
+        cfg = replace(cfg, feature_cache=str(RECIPE_FEATURES))
     run_recipe(recipe, cfg, demos=demos, source=DEFAULT_TRAIN_DATA, final=out,
                curate=lambda s, r: _curate_default(s, r, workers, progress), collect=fly, train=train_on, log=say)
     return reports[-1]
@@ -566,6 +607,10 @@ def dagger(
     if control not in CONTROL_MODES:
         fail(f"unknown --control {control!r}; choose one of {', '.join(CONTROL_MODES)}")
     try:
+        from aerialvla.sim.maps import check_map_name
+
+        for m in maps or []:  # before the default set is recorded
+            check_map_name(m)
         if source == DEFAULT_TRAIN_DATA:
             from aerialvla.sim.simulate import training_recording
 
@@ -628,7 +673,7 @@ def eval_command(
     OSR and SPL are computed as the benchmark's metric script does, which prints the same numbers on
     OUT/POLICY/results. Finished episodes are reused when nothing changed; an interrupted
     evaluation resumes. Exit 1 when an episode ended in error (simulator lost twice, policy raised)."""
-    from aerialvla.eval.client import parse_address
+    from aerialvla.eval.client import client_package, parse_address
     from aerialvla.eval.runner import evaluate
     from aerialvla.policy import BASELINES, check_spec
 
@@ -637,6 +682,8 @@ def eval_command(
     try:
         for spec in specs:  # before the default source is recorded
             check_spec(spec)
+        client_package(client)
+        _check_out_path(out, "--out")
         address = parse_address(airsim) if airsim else None
         if source is None:
             from aerialvla.sim.simulate import evaluation_recording

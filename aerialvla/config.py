@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import re
 import tomllib
 from collections.abc import Mapping
@@ -47,6 +48,17 @@ DEFAULTS: dict[str, Any] = {
 }
 
 PRESET_MOSAIC = {"paper": "direct", "aerovla": "aerovla"}
+# Every number of the config but the integers: (lowest, highest, whether the lowest itself is
+# allowed); the value must be finite, so an infinite highest is excluded too.
+NUMBER_RANGES: dict[tuple[str, str], tuple[float, float, bool]] = {
+    ("ingest", "quaternion_tolerance"): (0.0, math.inf, True),
+    ("ingest", "easy_max_path_m"): (0.0, math.inf, True),
+    ("ingest", "log_period_s"): (0.0, math.inf, False),
+    ("hints", "bearing_noise_deg"): (0.0, math.inf, True),
+    ("geofilter", "bearing_threshold_deg"): (0.0, 180.0, True),  # |bearing| is at most 180
+    ("geofilter", "yaw_rate_eps_rad_s"): (0.0, math.inf, True),
+    ("geofilter", "depth_threshold_m"): (0.0, 100.0, True),  # depth PNGs hold 0..100 m
+}
 # Config sections that describe the dataset, not its content: they never change a shard's bytes.
 DESCRIPTIVE_KEYS = ("name", "dataset")
 _LICENSE = re.compile(r"[a-z0-9][a-z0-9.+-]*")
@@ -87,9 +99,7 @@ def resolve(overrides: Mapping[str, Any] | None = None) -> dict[str, Any]:
     if cfg["mosaic"]["mode"] is None:
         cfg["mosaic"]["mode"] = PRESET_MOSAIC[cfg["preset"]]
     cfg["binning"] = {"preset": space.name, "dx": list(space.dx), "dz": list(space.dz), "dpsi": list(space.dpsi), "land_frames": space.land_frames}
-    period = cfg["ingest"]["log_period_s"]
-    if not (isinstance(period, (int, float)) and not isinstance(period, bool) and period > 0):
-        raise ConfigError(f"ingest.log_period_s must be a positive number of seconds, got {period!r}")
+    period = _number(cfg, "ingest", "log_period_s")  # the default yaw_rate_eps is derived from it
     g = cfg["geofilter"]
     if g["yaw_rate_eps_rad_s"] is None:
         step = image_step_s(period)
@@ -112,7 +122,34 @@ def yaw_rate_eps(preset_name: str, step_s: float = image_step_s()) -> float:
     return PRESETS[preset_name].yaw_bin_width() / step_s
 
 
+def _number(cfg: Mapping[str, Any], section: str, key: str) -> float:
+    """cfg[section][key], a finite number in its NUMBER_RANGES range, or a ConfigError naming it."""
+    low, high, low_ok = NUMBER_RANGES[section, key]
+    value = cfg[section][key]
+    if (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            and (low <= value if low_ok else low < value) and value <= high):
+        return float(value)
+    if math.isinf(high):
+        wanted = f"{'>=' if low_ok else '>'} {low:g}"
+    else:
+        wanted = f"in {'[' if low_ok else '('}{low:g}, {high:g}]"
+    raise ConfigError(f"{section}.{key} must be a finite number {wanted}, got {value!r}")
+
+
+def check_dataset_name(name: object) -> str:
+    """`name` when it is one folder name (the data card goes to CARD_DIR/NAME/), else ConfigError:
+    a config's `name` and a run manifest's dataset name both pass here before a card is written."""
+    if not (isinstance(name, str) and name not in ("", ".", "..") and not set(name) & set("/\\\0")):
+        raise ConfigError(f"dataset name {name!r} must be one folder name (no '/', '\\', or '..'): "
+                          "its data card goes to CARD_DIR/NAME")
+    return name
+
+
 def _validate(cfg: Mapping[str, Any]) -> None:
+    if cfg["name"] is not None:
+        check_dataset_name(cfg["name"])
+    for section, key in NUMBER_RANGES:
+        _number(cfg, section, key)
     m = cfg["mosaic"]
     if not (isinstance(m["size"], int) and m["size"] >= 28 and m["size"] % 2 == 0):
         raise ConfigError(f"mosaic.size must be an even integer >= 28, got {m['size']!r}")
@@ -121,18 +158,16 @@ def _validate(cfg: Mapping[str, Any]) -> None:
     if m["mode"] not in PRESET_MOSAIC.values():
         raise ConfigError(f"mosaic.mode must be one of {sorted(PRESET_MOSAIC.values())}, got {m['mode']!r}")
     region = cfg["geofilter"]["region"]
-    if not (len(region) == 4 and 0 <= region[0] < region[1] <= 1 and 0 <= region[2] < region[3] <= 1):
+    if not (isinstance(region, (list, tuple)) and len(region) == 4
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in region)
+            and 0 <= region[0] < region[1] <= 1 and 0 <= region[2] < region[3] <= 1):
         raise ConfigError(f"geofilter.region must be [y0, y1, x0, x1] fractions with y0 < y1 and x0 < x1, got {region!r}")
     if cfg["geofilter"]["yaw_rate_source"] not in YAW_RATE_SOURCES:
         raise ConfigError(f"geofilter.yaw_rate_source must be one of {list(YAW_RATE_SOURCES)}, "
                           f"got {cfg['geofilter']['yaw_rate_source']!r}")
-    if cfg["geofilter"]["yaw_rate_eps_rad_s"] < 0:
-        raise ConfigError("geofilter.yaw_rate_eps_rad_s must be >= 0")
     lic = cfg["dataset"]["license"]
     if not (isinstance(lic, str) and _LICENSE.fullmatch(lic)):
         raise ConfigError(f"dataset.license must be a licence id such as \"cc-by-4.0\" or \"apache-2.0\", got {lic!r}")
-    if cfg["hints"]["bearing_noise_deg"] < 0:
-        raise ConfigError("hints.bearing_noise_deg must be >= 0")
     n = cfg["shards"]["frames_per_shard"]
     if not (isinstance(n, int) and n >= 1):
         raise ConfigError(f"shards.frames_per_shard must be a positive integer, got {n!r}")

@@ -22,10 +22,10 @@ from matplotlib.figure import Figure
 
 from aerialvla.actions import AXES, N_BINS, preset
 from aerialvla.hf_features import card_features_yaml
-from aerialvla.config import config_image_step_s
+from aerialvla.config import check_dataset_name, config_image_step_s
 from aerialvla.geofilter import FilterParams
 from aerialvla.hints import HINTS
-from aerialvla.run_manifest import RunManifest
+from aerialvla.run_manifest import RunManifest, read_run_table
 from aerialvla.shard_schema import SHARD_SCHEMA
 from pipeline.atomic import write_bytes_atomic
 from pipeline.run import LEDGER_FILE
@@ -81,13 +81,19 @@ def size_category(n: int) -> str:
     return "n>1B"
 
 
+def card_folder(card_dir: Path, name: object) -> Path:
+    """CARD_DIR/NAME, where a dataset's card is copied: NAME (a config's or a run manifest's
+    dataset name) must be one folder name, so the card stays inside CARD_DIR."""
+    return Path(card_dir) / check_dataset_name(name)
+
+
 def write_data_card(run_dir: Path, card_dir: Path) -> Path:
     """Write card_dir/README.md and card_dir/plots/*.png for the run in run_dir; returns the README path."""
     run_dir, card_dir = Path(run_dir), Path(card_dir)
     run = _Run(
         manifest=RunManifest.load(run_dir),
-        ledger=pl.read_parquet(run_dir / LEDGER_FILE),
-        trajectories=pl.read_parquet(run_dir / "trajectories.parquet"),  # stages.ingest's TRAJECTORIES_FILE
+        ledger=read_run_table(run_dir, LEDGER_FILE),
+        trajectories=read_run_table(run_dir, "trajectories.parquet"),  # stages.ingest's TRAJECTORIES_FILE
     )
     plots = {
         "hints.png": _plot_hints(run),

@@ -22,8 +22,16 @@ class ConfigError(AerialVLAError, ValueError):
     """A curation config value is unknown or out of range."""
 
 
+class SettingsError(ConfigError):
+    """An AirSim settings.json cannot be read or is not of AirSim's shape."""
+
+
 class ManifestError(AerialVLAError, ValueError):
     """A run folder's manifest is missing, unparsable, incomplete or of another schema version."""
+
+
+class RunTableError(ManifestError):
+    """One of a run folder's tables (ledger.parquet, trajectories.parquet) is missing or unreadable."""
 
 
 class ShardFormatError(AerialVLAError, ValueError):

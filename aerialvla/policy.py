@@ -109,6 +109,16 @@ def check_spec(spec: str) -> None:
                           "or a checkpoint folder written by `aerialvla-data train`")
 
 
+def check_decode(rule: str | None) -> None:
+    """A decoding rule override, refused when unknown whatever policies it would reach."""
+    if rule is None:
+        return
+    from aerialvla.vla.decoding import DECODE_RULES
+
+    if rule not in DECODE_RULES:
+        raise PolicySpecError(f"unknown decode rule {rule!r}; known: {', '.join(DECODE_RULES)}")
+
+
 def load_policy(spec: str, *, preset: str = "paper", **options: Any) -> Policy:
     """`random[:seed]`, `fixed`, `hint`, `expert`, or a checkpoint folder.
 

@@ -12,11 +12,14 @@ import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aerialvla import __version__
-from aerialvla.errors import ManifestError
+from aerialvla.errors import ManifestError, RunTableError
 from pipeline.run import MANIFEST_FILE  # the engine's name (re-exported: readers import it from here)
+
+if TYPE_CHECKING:
+    import polars as pl
 
 RUN_MANIFEST_VERSION = 2
 TOOLKIT_NAME = "aerialvla-data"
@@ -180,6 +183,36 @@ class RunManifest:
         """Shards of one format (and split), sorted by path."""
         return sorted((s for s in self.shards if s.format == fmt and (split is None or s.split == split)),
                       key=lambda s: s.path)
+
+
+def run_file(run: Path, rel: str) -> Path:
+    """RUN/`rel` for a path a manifest names (a shard): ManifestError unless it is a relative path
+    that stays inside RUN once resolved (no '..' out of it, no absolute path, no symlink out), so
+    no reader of a manifest opens a file elsewhere."""
+    root = Path(run).resolve()
+    try:
+        inside = (isinstance(rel, str) and bool(rel) and not Path(rel).is_absolute()
+                  and (root / rel).resolve().is_relative_to(root))
+    except (OSError, RuntimeError, ValueError):  # a symlink loop, a NUL byte
+        inside = False
+    if not inside:
+        raise ManifestError(f"{Path(run) / MANIFEST_FILE} names {rel!r}, a path outside the run folder")
+    return Path(run) / rel
+
+
+def read_run_table(run: Path, name: str, columns: list[str] | None = None) -> pl.DataFrame:
+    """RUN/`name` (the ledger, trajectories.parquet): every reader's one way in, so a missing or
+    damaged table is a one-line RunTableError naming the file, not a Parquet reader's traceback."""
+    import polars as pl
+
+    path = Path(run) / name
+    try:
+        return pl.read_parquet(path, columns=columns)
+    except FileNotFoundError:
+        raise RunTableError(f"{path} is missing: {run} is not a completed run") from None
+    except (OSError, pl.exceptions.PolarsError) as e:
+        detail = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise RunTableError(f"{path} cannot be read ({detail}): curate the run again") from None
 
 
 def header(*, name: str, source: str, license: str, splits: str | None, spawn_areas: str | None,

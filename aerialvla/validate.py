@@ -13,8 +13,8 @@ from pathlib import Path
 import polars as pl
 import pyarrow.parquet as pq
 
-from aerialvla.errors import ManifestError, ShardFormatError
-from aerialvla.run_manifest import RunManifest, ShardRecord
+from aerialvla.errors import ManifestError, RunTableError, ShardFormatError
+from aerialvla.run_manifest import RunManifest, ShardRecord, read_run_table, run_file
 from aerialvla.shard_schema import SHARD_SCHEMA
 from pipeline.hashing import sha256_file
 
@@ -28,7 +28,11 @@ def validate_run(run: Path) -> tuple[list[str], str]:
         return [str(e)], ""
     problems: list[str] = []
     for rec in manifest.shards:
-        path = run / rec.path
+        try:
+            path = run_file(run, rec.path)
+        except ManifestError as e:  # never hash (or report on) a file outside the run
+            problems.append(str(e))
+            continue
         if not path.is_file():
             problems.append(f"{rec.path}: missing")
             continue
@@ -38,7 +42,7 @@ def validate_run(run: Path) -> tuple[list[str], str]:
         if digest != rec.sha256:
             problems.append(f"{rec.path}: sha256 {digest[:16]}... != manifest {rec.sha256[:16]}...")
             continue
-        problems += _check_shard(run, rec)
+        problems += _check_shard(run, rec, path)
     problems += _check_counts(run, manifest)
     listed = {rec.path for rec in manifest.shards}
     for f in sorted((run / "shards").rglob("shard-*")) if (run / "shards").is_dir() else []:
@@ -47,8 +51,7 @@ def validate_run(run: Path) -> tuple[list[str], str]:
     return problems, f"{len(manifest.shards)} shard(s) re-hashed, {manifest.totals.kept} kept frames reconciled in {run}"
 
 
-def _check_shard(run: Path, rec: ShardRecord) -> list[str]:
-    path = run / rec.path
+def _check_shard(run: Path, rec: ShardRecord, path: Path) -> list[str]:
     if rec.format == "parquet":
         try:
             schema = pq.read_schema(path)
@@ -70,7 +73,10 @@ def _check_shard(run: Path, rec: ShardRecord) -> list[str]:
         return [f"{rec.path}: {e}"]
     out = [f"{rec.path}: {c['topic']} has {c['message_count']} messages, expected {rec.rows}"
            for c in summary["channels"] if c["message_count"] != rec.rows]
-    twin = run / rec.path.replace("shards/mcap/", "shards/parquet/", 1).replace(".mcap", ".parquet")
+    try:
+        twin = run_file(run, rec.path.replace("shards/mcap/", "shards/parquet/", 1).replace(".mcap", ".parquet"))
+    except ManifestError as e:
+        return out + [f"{rec.path}: its Parquet twin: {e}"]
     if twin.is_file():
         try:
             table = pq.read_table(twin, columns=["traj_id", "frame"])
@@ -90,9 +96,9 @@ def _check_counts(run: Path, manifest: RunManifest) -> list[str]:
     except ReconciliationError as e:
         out.append(f"manifest counts: {e}")
     try:
-        ledger = pl.read_parquet(run / LEDGER_FILE, columns=["status", "shard"])
-    except FileNotFoundError:
-        return out + [f"{LEDGER_FILE} is missing"]
+        ledger = read_run_table(run, LEDGER_FILE, columns=["status", "shard"])
+    except RunTableError as e:
+        return out + [str(e)]
     status = Counter(ledger.get_column("status").to_list())
     t = manifest.totals
     for k, n in (("kept", t.kept), ("dropped", t.dropped), ("quarantined", t.quarantined)):

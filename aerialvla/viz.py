@@ -22,7 +22,7 @@ import rerun.blueprint as rrb
 from aerialvla.errors import LayoutError
 from aerialvla.geofilter import FilterParams, region_slice
 from aerialvla.geometry import body_to_world, quat_from_euler
-from aerialvla.run_manifest import RunManifest
+from aerialvla.run_manifest import RunManifest, read_run_table, run_file
 from aerialvla.traveluav import decode_depth_m, decode_png, depth_dir, is_inside
 from pipeline.atomic import write_atomic
 from pipeline.run import LEDGER_FILE
@@ -76,11 +76,15 @@ def write_recording(run_dir: Path, out_path: Path, *, source_root: Path | None =
     if not source.is_dir():
         raise LayoutError(f"the run's source {source} is not a folder here; give it with --source")
     settings = FilterParams.from_config(manifest.config["geofilter"])
-    ledger = pl.read_parquet(run_dir / LEDGER_FILE, columns=_LEDGER_COLUMNS)
+    ledger = read_run_table(run_dir, LEDGER_FILE, columns=_LEDGER_COLUMNS)
     candidates = ledger.filter(pl.col("candidate").fill_null(False)).sort("traj_id", "frame")
     if max_frames is not None:
         candidates = candidates.head(max_frames)
     traj_ids = candidates.get_column("traj_id").unique(maintain_order=True).to_list()
+    # another folder (or an empty one) would give a recording without a single depth image
+    if traj_ids and not any((source / m / u).is_dir() for m, u in map(_split_id, traj_ids)):
+        raise LayoutError(f"the source {source} holds none of the run's trajectories (e.g. {traj_ids[0]}); "
+                          "give the run's source with --source")
     ingest = _read_parts(run_dir, "ingest", traj_ids, _INGEST_COLUMNS)
     per_traj = {} if ingest.is_empty() else {
         key[0]: df for key, df in ingest.join(ledger, on=["traj_id", "frame"], how="left").sort("traj_id", "frame")
@@ -126,7 +130,7 @@ def _read_mosaics(run_dir: Path, manifest: RunManifest, traj_ids: Sequence[str])
     """JPEG per (traj_id, frame): the mosaic stage's parts (every frame that got one), or, when those
     are gone, the Parquet shards (kept frames only)."""
     df = _read_parts(run_dir, "mosaic", traj_ids, ["traj_id", "frame", "mosaic"])
-    shards = [run_dir / s.path for s in manifest.shard_records("parquet")]
+    shards = [run_file(run_dir, s.path) for s in manifest.shard_records("parquet")]
     if df.is_empty() and shards and traj_ids:
         df = (pl.scan_parquet(shards).select("traj_id", "frame", pl.col("image").alias("mosaic"))
               .filter(pl.col("traj_id").is_in(list(traj_ids))).collect())

@@ -7,6 +7,7 @@ mismatch and names the file.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -150,10 +151,82 @@ def test_validate_names_a_corrupted_shard(curated, tmp_path: Path, shard: str) -
     assert r.stderr.splitlines()[-1] == f"1 problem(s) in {run}"
 
 
-def test_validate_of_a_folder_that_is_no_run(tmp_path: Path) -> None:
-    r = invoke("validate", tmp_path)
-    assert r.exit_code == 1
-    assert f"{tmp_path / 'manifest.json'} is missing" in r.stderr
+@pytest.mark.parametrize("what, needle", [("missing", "does not exist"), ("file", "is a file, not a run folder"),
+                                           ("empty", "holds no manifest.json")])
+def test_validate_of_no_run_folder_exits_2(tmp_path: Path, what: str, needle: str) -> None:
+    """Bad input (exit 2), not a run that fails validation (exit 1)."""
+    run = tmp_path / "run"
+    if what == "file":
+        run.write_text("x")
+    elif what == "empty":
+        run.mkdir()
+    one_error_line(invoke("validate", run), str(run), needle)
+
+
+def truncated_ledger_copy(curated, tmp_path: Path) -> Path:
+    run = tmp_path / "run"
+    shutil.copytree(curated["out"], run)
+    ledger = run / "ledger.parquet"
+    ledger.write_bytes(ledger.read_bytes()[:-8])  # the footer is gone
+    return run
+
+
+def test_validate_names_a_truncated_ledger(curated, tmp_path: Path) -> None:
+    run = truncated_ledger_copy(curated, tmp_path)
+    r = invoke("validate", run)
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    assert r.stderr.splitlines() == [f"FAIL {run / 'ledger.parquet'} cannot be read (parquet: File out of specification: "
+                                     "The file must end with PAR1 or PARE): curate the run again", f"1 problem(s) in {run}"]
+
+
+def test_viz_and_card_of_a_truncated_ledger_exit_2_writing_nothing(curated, tmp_path: Path) -> None:
+    run = truncated_ledger_copy(curated, tmp_path)
+    before = sorted(p.relative_to(run) for p in run.rglob("*"))
+    one_error_line(invoke("viz", run, "--source", curated["src"]), f"{run / 'ledger.parquet'} cannot be read")
+    one_error_line(invoke("card", run, "--card-dir", tmp_path / "cards"), f"{run / 'ledger.parquet'} cannot be read")
+    assert sorted(p.relative_to(run) for p in run.rglob("*")) == before and not (tmp_path / "cards").exists()
+
+
+def test_viz_of_a_source_without_the_runs_trajectories_exits_2(curated, tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    one_error_line(invoke("viz", curated["out"], "--source", tmp_path / "empty", "--out", tmp_path / "g.rrd"),
+                   f"the source {tmp_path / 'empty'} holds none of the run's trajectories")
+    assert not (tmp_path / "g.rrd").exists()
+
+
+# Each command given an output path of the wrong kind (FILE where a folder goes, DIR where a
+# file goes); upper-case words stand for paths.
+WRONG_OUTPUTS = {
+    "curate --out FILE": ("curate --source SRC --out FILE --config CFG --card-dir CARDS --quiet",
+                          "--out FILE is a file, not a folder"),
+    "curate --out FILE/run": ("curate --source SRC --out FILE/run --config CFG --card-dir CARDS --quiet",
+                              "--out FILE/run cannot be made: FILE is not a folder"),
+    "curate --card-dir FILE": ("curate --source SRC --out RUN --config CFG --card-dir FILE --quiet",
+                               "--card-dir FILE/flights cannot be made: FILE is not a folder"),
+    "stage ingest --out FILE": ("stage ingest --source SRC --out FILE --config CFG --quiet",
+                                "--out FILE is a file, not a folder"),
+    "card --card-dir FILE": ("card DONE --card-dir FILE", "--card-dir FILE is a file, not a folder"),
+    "simulate --out FILE": ("simulate --out FILE --episodes 1 --quiet", "--out FILE is a file, not a folder"),
+    "eval --out FILE": ("eval --policy fixed --source SRC --out FILE --quiet", "--out FILE is a file, not a folder"),
+    "viz --out DIR": ("viz DONE --source SRC --out DIR", "--out DIR is a folder, not a file"),
+}
+
+
+@pytest.mark.parametrize("case", list(WRONG_OUTPUTS))
+def test_an_output_of_the_wrong_kind_exits_2_before_any_work(curated, tmp_path: Path, case: str) -> None:
+    (tmp_path / "FILE").write_text("x")
+    (tmp_path / "DIR").mkdir()
+    paths = {"SRC": str(curated["src"]), "CFG": str(curated["cfg"]), "DONE": str(curated["out"]),
+             "CARDS": str(tmp_path / "cards"), "RUN": str(tmp_path / "run"), "FILE": str(tmp_path / "FILE"),
+             "DIR": str(tmp_path / "DIR")}
+
+    def fill(text: str) -> str:
+        return " ".join("/".join(paths.get(part, part) for part in word.split("/")) for word in text.split(" "))
+
+    command, message = WRONG_OUTPUTS[case]
+    one_error_line(invoke(*fill(command).split(" ")), fill(message))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["DIR", "FILE"] and not any((tmp_path / "DIR").iterdir())
+    assert (tmp_path / "FILE").read_text() == "x"
 
 
 def test_stage_before_its_upstream_exits_2_naming_it(curated, tmp_path: Path) -> None:
@@ -183,6 +256,14 @@ def test_curate_missing_splits_folder_exits_2(curated, tmp_path: Path) -> None:
     one_error_line(r, "splits folder", "does not exist")
 
 
+def test_curate_splits_that_is_a_file_exits_2(curated, tmp_path: Path) -> None:
+    (tmp_path / "splits.txt").write_text("x")
+    r = invoke("curate", "--source", curated["src"], "--out", tmp_path / "o", "--splits", tmp_path / "splits.txt",
+               "--card-dir", tmp_path / "c", "--quiet")
+    one_error_line(r, f"splits folder {tmp_path / 'splits.txt'} is not a folder")
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.parametrize("command", ["card", "viz"])
 def test_commands_reading_a_run_exit_2_on_a_folder_that_is_no_run(tmp_path: Path, command: str) -> None:
     one_error_line(invoke(command, tmp_path), "manifest.json")
@@ -200,12 +281,15 @@ def test_curate_source_without_trajectories_exits_2(tmp_path: Path) -> None:
     ({"shards": {"frames_per_shard": 0}}, ["shards.frames_per_shard must be a positive integer"]),
     ({"preset": "nope"}, ["unknown preset 'nope'"]),
     ({"geofilter": {"region": [0.5, 0.5, 0.0, 1.0]}}, ["geofilter.region"]),
+    ({"geofilter": {"bearing_threshold_deg": math.nan}}, ["geofilter.bearing_threshold_deg must be a finite number in [0, 180], got nan"]),
+    ({"geofilter": {"depth_threshold_m": math.nan}}, ["geofilter.depth_threshold_m must be a finite number in [0, 100], got nan"]),
 ])
 def test_bad_config_exits_2_with_one_line(curated, tmp_path: Path, config: dict, needles: list[str]) -> None:
     cfg = tmp_path / "bad.json"
     cfg.write_text(json.dumps(config))
     r = invoke("curate", "--source", curated["src"], "--out", tmp_path / "o", "--config", cfg, "--card-dir", tmp_path / "c", "--quiet")
     one_error_line(r, *needles)
+    assert not (tmp_path / "o").exists()
 
 
 def test_unparsable_config_exits_2(curated, tmp_path: Path) -> None:

@@ -43,6 +43,31 @@ def test_bad_config_is_a_named_error(bad) -> None:
         resolve(bad)
 
 
+@pytest.mark.parametrize("section, key, value, wanted", [
+    ("geofilter", "bearing_threshold_deg", math.nan, "in [0, 180]"),
+    ("geofilter", "bearing_threshold_deg", 181.0, "in [0, 180]"),
+    ("geofilter", "depth_threshold_m", math.nan, "in [0, 100]"),
+    ("geofilter", "depth_threshold_m", 100.5, "in [0, 100]"),
+    ("geofilter", "yaw_rate_eps_rad_s", math.inf, ">= 0"),
+    ("geofilter", "yaw_rate_eps_rad_s", "0.1", ">= 0"),
+    ("ingest", "log_period_s", math.inf, "> 0"),
+    ("ingest", "log_period_s", 0, "> 0"),
+    ("ingest", "quaternion_tolerance", math.nan, ">= 0"),
+    ("ingest", "easy_max_path_m", -1.0, ">= 0"),
+    ("hints", "bearing_noise_deg", math.nan, ">= 0"),
+    ("hints", "bearing_noise_deg", True, ">= 0"),
+])
+def test_every_number_is_finite_and_in_range(section, key, value, wanted) -> None:
+    with pytest.raises(ConfigError) as e:
+        resolve({section: {key: value}})
+    assert str(e.value) == f"{section}.{key} must be a finite number {wanted}, got {value!r}"
+
+
+def test_a_region_of_text_is_a_named_error() -> None:
+    with pytest.raises(ConfigError, match="geofilter.region"):
+        resolve({"geofilter": {"region": ["a", 1.0, 0.0, 1.0]}})
+
+
 def test_license_reaches_the_resolved_config() -> None:
     assert resolve({"dataset": {"license": "cc-by-4.0"}})["dataset"]["license"] == "cc-by-4.0"
 

@@ -19,9 +19,10 @@ import socket
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from types import ModuleType
 from typing import Any
 
-from aerialvla.errors import SimulatorError, SimulatorLost, SimulatorUnreachable
+from aerialvla.errors import ConfigError, SimulatorError, SimulatorLost, SimulatorUnreachable
 from aerialvla.geometry import yaw_of
 from aerialvla.traveluav import SceneObjectSpec, make_log_record
 
@@ -93,16 +94,22 @@ def wait_for_port(host: str, port: int, wait_s: float) -> None:
             time.sleep(0.2)
 
 
+def client_package(client: str) -> ModuleType:
+    """The AirSim client package named `client`, imported; a ConfigError when it is not one of
+    CLIENTS, a SimulatorError when it is not installed (checked before an evaluation flies)."""
+    if client not in CLIENTS:
+        raise ConfigError(f"unknown AirSim client package {client!r}; choose one of {', '.join(CLIENTS)}")
+    try:
+        return importlib.import_module(client)
+    except ImportError as e:
+        raise SimulatorError(f"the {client} client package is not installed ({e}); see the README") from None
+
+
 class AirSimLink:
     """One client connection and the handful of calls the loop makes."""
 
     def __init__(self, host: str, port: int, *, client: str = "cosysairsim", timeout_s: float = RPC_TIMEOUT_S) -> None:
-        if client not in CLIENTS:
-            raise ValueError(f"unknown AirSim client package {client!r}; choose one of {', '.join(CLIENTS)}")
-        try:
-            self.airsim = importlib.import_module(client)
-        except ImportError as e:
-            raise SimulatorError(f"the {client} client package is not installed ({e}); see the README") from None
+        self.airsim = client_package(client)
         from msgpackrpc import error as rpc_error  # the RPC layer both client packages use
 
         self._rpc_error = rpc_error.RPCError

@@ -9,25 +9,23 @@ TravelUAV does, a collision steps the drone back STEP_BACK steps and the expert 
 TAKEOVER_STEPS steps; so do `stuck` and `no progress` (the evaluation's terminations). An episode
 ends when either pilot lands, at the step limit, or after MAX_RECOVERIES recoveries.
 
-Every flight is written in the TravelUAV layout (`<out>/<map>/<uuid>/`: logs of every state
-sample, the five RGB and depth views at each step's state, rendered by the same renderer from the
-same world and scene the server flies, mark, scene, descriptions) plus the label addition
-`expert_labels.json` (`traveluav.write_expert_labels`), which the ingest reads: the same curation
-then makes shards of it. The uuid is derived from the source uuid and the round, so rounds never
-collide. `<out>/dagger.json` records the round's configuration; a folder holding another is
-refused, and a killed round resumes (finished trajectories are kept, byte-identical).
+Every flight is written in the TravelUAV layout (`<out>/<map>/<uuid>-r<round>/`: logs of every
+state sample, the five RGB and depth views at each step's state: front and down as the server sent
+them, the policy's own input, the others rendered by the same renderer from the same world and
+scene; mark, scene, descriptions) plus the label addition `expert_labels.json`
+(`traveluav.write_expert_labels`), which the ingest reads: the same curation then makes shards of
+it (docs/dagger.md). `<out>/dagger.json` records the round's configuration; a folder holding
+another is refused, and a killed round resumes (finished trajectories are kept, byte-identical).
 """
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import math
 import multiprocessing
 import os
 import shutil
 import sys
-import uuid as uuidlib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -38,7 +36,7 @@ from tqdm import tqdm
 
 from aerialvla import traveluav as tu
 from aerialvla.actions import dequantize, is_near_zero, parse_action_text, preset as action_space, quantize
-from aerialvla.errors import AerialVLAError, ConfigError, SimulatorError
+from aerialvla.errors import ConfigError, SimulatorError
 from aerialvla.eval import client as sim_client
 from aerialvla.eval.control import SAMPLES_PER_STEP, execute
 from aerialvla.eval.episodes import EpisodeSource, select_episodes
@@ -47,18 +45,16 @@ from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, LoopSett
 from aerialvla.eval.servers import EmbeddedServer
 from aerialvla.hints import hint_at
 from aerialvla.mosaic import mosaic_jpeg
-from aerialvla.policy import Observation, Policy, load_policy
+from aerialvla.policy import Observation, Policy, check_decode, load_policy
 from aerialvla.prompt import build_prompt
 from aerialvla.traveluav import decode_png
 from pipeline.atomic import write_json_atomic
-from pipeline.hashing import stable_hash
 
 DAGGER_FILE = "dagger.json"
 FORMAT = "aerialvla-dagger-round"
 STEP_BACK = 2  # steps the drone is put back after a collision (TravelUAV's need_teacher)
 TAKEOVER_STEPS = 5  # steps the expert flies after a collision, stuck or no progress
 MAX_RECOVERIES = 3
-UNSEEN_MAP_STYLE = "park"  # its maps are the unseen-map test split: never flown here
 
 
 @dataclass(frozen=True)
@@ -319,6 +315,7 @@ class RoundReport:
 def check_episodes(episodes: list[EpisodeSource]) -> None:
     """Training episodes only, never a map of the unseen-map style: nothing the evaluation scores."""
     from aerialvla.sim.maps import style_of
+    from aerialvla.sim.simulate import UNSEEN_MAP_STYLE  # its maps are the unseen-map test split
 
     for e in episodes:
         if e.split not in ("train", "all"):  # "all": a source without split files is training data
@@ -422,6 +419,7 @@ def collect(policy: str, out: Path, *, source: Path, settings_args: dict[str, An
     from aerialvla.policy import check_spec
 
     check_spec(policy)
+    check_decode(decode)
     settings = RoundSettings(parent=parent_hash(policy), policy=str(policy), source=str(source), decode=decode,
                              **settings_args)
     if settings.load_learner().privileged and settings.beta < 1.0:

@@ -36,7 +36,7 @@ from aerialvla.eval.loop import Flight, LoopSettings, fly
 from aerialvla.eval.metrics import navigation_error, policy_metrics, spl_score
 from aerialvla.eval.results import PolicyOutput, folder_name
 from aerialvla.eval.servers import EmbeddedServer
-from aerialvla.policy import BASELINES, Policy, PolicySpecError, load_policy
+from aerialvla.policy import BASELINES, Policy, PolicySpecError, check_decode, load_policy
 from aerialvla.trajectory import path_length
 from pipeline.atomic import write_json_atomic, write_parquet_atomic
 from pipeline.hashing import source_fingerprint, stable_hash
@@ -278,6 +278,8 @@ def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list
 
     if control not in CONTROL_MODES:
         raise ConfigError(f"unknown control mode {control!r}; choose one of {', '.join(CONTROL_MODES)}")
+    check_decode(decode)
+    sim_client.client_package(client)  # the workers import it only once they fly
     cfg = resolve({"preset": preset})
     episodes = select_episodes(source, splits=splits, per_split=per_split,
                                description_seed=cfg["ingest"]["description_seed"], spawn_areas=spawn_areas)

@@ -13,7 +13,7 @@ import pyarrow.parquet as pq
 
 from aerialvla.config import config_image_step_s
 from aerialvla.errors import ExportError, ManifestError, ShardFormatError
-from aerialvla.run_manifest import RunManifest
+from aerialvla.run_manifest import RunManifest, run_file
 from aerialvla.traveluav import SPLIT_FILES
 
 def load_manifest(run: Path) -> RunManifest:
@@ -92,7 +92,7 @@ def iter_trajectories(source: RunSource) -> Iterator[tuple[ShardRef, pa.Table]]:
     carry: pa.Table | None = None
     carry_ref: ShardRef | None = None
     for ref in source.shards:
-        table = pq.read_table(source.run / ref.path)
+        table = pq.read_table(run_file(source.run, ref.path))
         for part in _runs_of(table, "traj_id"):
             traj = part.column("traj_id")[0].as_py()
             if carry is not None and traj == carry.column("traj_id")[0].as_py() and carry_ref.split == ref.split:

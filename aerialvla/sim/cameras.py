@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from aerialvla.errors import SettingsError
 from aerialvla.geometry import quat_from_euler, quat_to_matrix
 
 CAMERA_FOLDERS = {
@@ -95,7 +96,31 @@ def default_settings_json() -> dict[str, Any]:
     }
 
 
-def _capture_entry(camera: dict[str, Any]) -> dict[str, Any]:
+def _table(value: Any, where: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise SettingsError(f"settings.json{' ' if where else ''}{where} must be a JSON object, got {value!r}")
+    return value
+
+
+def _number(table: dict[str, Any], key: str, default: float, where: str, *, low: float = -math.inf,
+            high: float = math.inf) -> float:
+    """table[key] (default when absent): a finite number in (low, high), or a SettingsError."""
+    value = table.get(key, default)
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            and low < value < high):
+        raise SettingsError(f"settings.json {where} {key} must be a finite number"
+                            + (f" in ({low:g}, {high:g})" if math.isfinite(low) else "") + f", got {value!r}")
+    return float(value)
+
+
+def _size(table: dict[str, Any], key: str, where: str) -> int:
+    value = table.get(key, _DEFAULT_SIZE)
+    if not (isinstance(value, int) and not isinstance(value, bool) and value > 0):
+        raise SettingsError(f"settings.json {where} {key} must be a positive integer, got {value!r}")
+    return value
+
+
+def _capture_entry(camera: dict[str, Any], where: str) -> dict[str, Any]:
     """The CaptureSettings entry that sets the camera's size: Scene's if listed, else the first.
 
     AirSim lets every image type have its own size; our renderer casts Scene and depth from one
@@ -104,40 +129,54 @@ def _capture_entry(camera: dict[str, Any]) -> dict[str, Any]:
     capture = camera.get("CaptureSettings", [])
     if isinstance(capture, dict):
         capture = [capture]
-    for entry in capture:
-        if int(entry.get("ImageType", 0)) == 0:
+    if not isinstance(capture, list):
+        raise SettingsError(f"settings.json {where} CaptureSettings must be a list, got {capture!r}")
+    entries = [_table(entry, f"{where} CaptureSettings entry") for entry in capture]
+    for entry in entries:
+        if entry.get("ImageType", 0) == 0:
             return entry
-    return capture[0] if capture else {}
+    return entries[0] if entries else {}
 
 
-def camera_table_from_settings(settings: dict[str, Any]) -> dict[str, CameraSpec]:
-    """Camera table from a parsed settings.json: the first vehicle's Cameras."""
-    vehicles = settings.get("Vehicles") or {}
+def camera_table_from_settings(settings: Any) -> dict[str, CameraSpec]:
+    """Camera table from a parsed settings.json: the first vehicle's Cameras. A settings of
+    another shape (a vehicle table that is a number, a size that is text) is a SettingsError."""
+    vehicles = _table(settings, "").get("Vehicles") or {}
     if not vehicles:
-        raise ValueError("settings.json has no Vehicles")
-    vehicle_name, vehicle = next(iter(vehicles.items()))
-    cameras = vehicle.get("Cameras") or {}
+        raise SettingsError("settings.json has no Vehicles")
+    vehicle_name, vehicle = next(iter(_table(vehicles, "Vehicles").items()))
+    cameras = _table(vehicle, f"vehicle {vehicle_name!r}").get("Cameras") or {}
     if not cameras:
-        raise ValueError(f"settings.json vehicle {vehicle_name!r} defines no Cameras")
+        raise SettingsError(f"settings.json vehicle {vehicle_name!r} defines no Cameras")
     table = {}
-    for name, camera in cameras.items():
-        entry = _capture_entry(camera)
+    for name, camera in _table(cameras, f"vehicle {vehicle_name!r} Cameras").items():
+        where = f"camera {name!r}"
+        entry = _capture_entry(_table(camera, where), where)
         table[name] = CameraSpec(
             name=name,
-            width=int(entry.get("Width", _DEFAULT_SIZE)),
-            height=int(entry.get("Height", _DEFAULT_SIZE)),
-            fov_deg=float(entry.get("FOV_Degrees", _DEFAULT_FOV)),
-            position=(float(camera.get("X", 0.0)), float(camera.get("Y", 0.0)),
-                      float(camera.get("Z", 0.0))),
-            roll_deg=float(camera.get("Roll", 0.0)),
-            pitch_deg=float(camera.get("Pitch", 0.0)),
-            yaw_deg=float(camera.get("Yaw", 0.0)),
+            width=_size(entry, "Width", where),
+            height=_size(entry, "Height", where),
+            fov_deg=_number(entry, "FOV_Degrees", _DEFAULT_FOV, where, low=0.0, high=180.0),
+            position=(_number(camera, "X", 0.0, where), _number(camera, "Y", 0.0, where),
+                      _number(camera, "Z", 0.0, where)),
+            roll_deg=_number(camera, "Roll", 0.0, where),
+            pitch_deg=_number(camera, "Pitch", 0.0, where),
+            yaw_deg=_number(camera, "Yaw", 0.0, where),
         )
     return table
 
 
+def read_settings(settings_path: Path | None = None) -> dict[str, Any]:
+    """The parsed settings.json at `settings_path` (the benchmark's when None); SettingsError
+    naming the file when it cannot be read or parsed."""
+    if settings_path is None:
+        return default_settings_json()
+    try:
+        return json.loads(Path(settings_path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise SettingsError(f"cannot read settings {settings_path}: {e}") from None
+
+
 def load_camera_table(settings_path: Path | None = None) -> dict[str, CameraSpec]:
     """Camera table from `settings_path` (an AirSim settings.json), or the benchmark's five."""
-    if settings_path is None:
-        return camera_table_from_settings(default_settings_json())
-    return camera_table_from_settings(json.loads(Path(settings_path).read_text()))
+    return camera_table_from_settings(read_settings(settings_path))

@@ -17,12 +17,14 @@ catalogue words its context phrases by that kind.
 from __future__ import annotations
 
 import hashlib
+import re
 from collections.abc import Callable
 from functools import lru_cache
 
 import cv2
 import numpy as np
 
+from aerialvla.errors import AerialVLAError
 from aerialvla.sim.catalogue import place_targets
 from aerialvla.sim.world import PATTERN_WINDOWS, Box, Cylinder, Ground, Primitive, Sphere, World
 
@@ -388,7 +390,26 @@ _STYLE_WORDS = {"city": "city", "blocks": "city", "urban": "city", "town": "town
 _OUTSIDE = {"city": "lot", "town": "grass", "park": "grass"}
 
 
+class MapNameError(AerialVLAError, ValueError):
+    """A map name that is not a name: a map's files go to OUT/<map>/, so it must be one plain
+    path component."""
+
+
+MAP_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]*")  # no separator, no "..", not hidden
+
+
+def check_map_name(map_name: object) -> str:
+    """`map_name` when it is a map name (letters, digits, '_', '-', '.', not starting with '.'),
+    else MapNameError: every map name given to the toolkit passes here before anything is built
+    or written under it."""
+    if not (isinstance(map_name, str) and MAP_NAME.fullmatch(map_name)):
+        raise MapNameError(f"map name {map_name!r} is not a name: use letters, digits, '_', '-' and '.' "
+                           "(not first), e.g. CityBlocks")
+    return map_name
+
+
 def style_of(map_name: str) -> str:
+    check_map_name(map_name)
     if map_name in _MAP_TABLE:
         return _MAP_TABLE[map_name]
     lower = map_name.lower()

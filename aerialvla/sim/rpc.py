@@ -3,8 +3,10 @@
 Request `[0, msgid, method, params]` -> response `[1, msgid, error, result]` (error nil on success,
 else a string); notification `[2, method, params]` (no response). One thread per connection, each
 with its own streaming unpacker, so messages may arrive split or several to a packet. A request whose
-method or parameters are wrong gets an error response; bytes that are not msgpack-rpc at all (bad
-msgpack, a non-request message, an oversized message) close that connection only.
+method or parameters are wrong gets an error response, and so does any other message whose second
+element is a msgid (an array of the wrong length, an unknown type): the client learns why its call
+failed. Bytes that cannot be answered (bad msgpack, no msgid to address, a response sent to the
+server, an oversized message) close that connection only.
 """
 
 from __future__ import annotations
@@ -131,25 +133,28 @@ class RpcServer:
             _shutdown(conn)
 
     def _handle(self, conn: socket.socket, message: Any) -> bool:
-        """Dispatch one message; False when it is not msgpack-rpc and the connection must be dropped."""
+        """Dispatch one message; False when it cannot be answered and the connection must be dropped."""
         if not isinstance(message, list) or not message:
             return False
         kind = message[0]
-        if kind == REQUEST and type(kind) is int and len(message) == 4:
-            msgid, method, params = message[1:]
-            if type(msgid) is not int or not 0 <= msgid <= _MSGID_MAX:
-                return False
-            error, result = self._call(method, params)
-            try:
-                payload = _pack([RESPONSE, msgid, error, result])
-            except Exception as exc:  # a handler returned something msgpack cannot carry
-                payload = _pack([RESPONSE, msgid, f"result cannot be encoded: {error_text(exc)}", None])
-            conn.sendall(payload)
-            return True
         if kind == NOTIFY and type(kind) is int and len(message) == 3:
             self._call(message[1], message[2])
             return True
-        return False
+        msgid = message[1] if len(message) > 1 else None
+        if type(msgid) is not int or not 0 <= msgid <= _MSGID_MAX or (kind == RESPONSE and type(kind) is int):
+            return False  # nothing to address a reply to; a response is never answered (two servers would echo)
+        if kind == REQUEST and type(kind) is int and len(message) == 4:
+            error, result = self._call(message[2], message[3])
+        else:
+            got = f"type {kind}" if type(kind) is int else f"a {type(kind).__name__} type"  # not echoed: it may be big
+            error, result = (f"invalid message: a request is [0, msgid, method, params], got {got} "
+                             f"with {len(message)} elements"), None
+        try:
+            payload = _pack([RESPONSE, msgid, error, result])
+        except Exception as exc:  # a handler returned something msgpack cannot carry
+            payload = _pack([RESPONSE, msgid, f"result cannot be encoded: {error_text(exc)}", None])
+        conn.sendall(payload)
+        return True
 
     def _call(self, method: Any, params: Any) -> tuple[str | None, Any]:
         if not isinstance(method, str):

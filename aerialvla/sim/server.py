@@ -24,7 +24,7 @@ DownCamera; "4"/"back_center" -> RearCamera).
 from __future__ import annotations
 
 import argparse
-import json
+import ipaddress
 import math
 import re
 import sys
@@ -37,11 +37,11 @@ import cv2
 import numpy as np
 
 from aerialvla.geometry import quat_from_euler, quat_normalize, yaw_of
-from aerialvla.sim.cameras import CameraSpec, camera_table_from_settings, default_settings_json
+from aerialvla.sim.cameras import CameraSpec, camera_table_from_settings, read_settings
 from aerialvla.sim.catalogue import object_from_asset
 from aerialvla.sim.render import DEPTH_PERSPECTIVE, DEPTH_PLANAR, SUPPORTED_IMAGE_TYPES, camera_pose, render
 from aerialvla.sim.rpc import RpcError, RpcServer
-from aerialvla.sim.vehicle import CollisionInfo, Multirotor
+from aerialvla.sim.vehicle import MAX_SPEED, CollisionInfo, Multirotor
 from aerialvla.sim.world import World
 from aerialvla.traveluav import encode_depth_uint8
 
@@ -50,6 +50,14 @@ SERVER_VERSION = 4  # cosysairsim's getMinRequiredServerVersion() is 4 (AirSim 1
 MIN_CLIENT_VERSION = 1  # AirSim 1.8.1's getClientVersion() is 1, cosysairsim's 4
 MAX_COMMAND_S = 600.0  # simulated seconds one call may run: durations above are refused, timeouts clipped
 MAX_ABS = 1e9  # larger numbers are refused: no map, speed or angle needs them, and float maths stays far from overflow
+# With speeds bounded by the vehicle's MAX_SPEED, MAX_COMMAND_S bounds the wall time one call holds
+# the world: a 600 s flight at 20 m/s took 7 s on CityBlocks, 10 s on ForestPark (a loaded 2-core
+# machine), well inside a client's timeout.
+# Poses and goals may lie this far beyond the map's square (and below ground): a benchmark episode's
+# 200 steps of at most 5 m can take the vehicle there, and DAgger puts it back where it flew.
+MAP_MARGIN_M = 1000.0
+MAX_ALTITUDE_M = 2000.0  # and no higher (the tallest building is 120 m; an episode climbs 1000 m at most)
+MAX_IMAGE_REQUESTS = 32  # per simGetImages call: each is rendered and encoded while the world is held
 HOME_GEO = (47.641468, -122.140165, 122.0)  # AirSim's default home (lat, lon deg, alt m)
 _EARTH_RADIUS_M = 6378137.0
 _IMU_NAMES = ("", "Imu")
@@ -138,6 +146,14 @@ def _drivetrain_in(x: Any) -> int:
     if isinstance(x, bool) or not isinstance(x, int) or x not in (0, 1):
         raise RpcError(f"drivetrain must be 0 (MaxDegreeOfFreedom) or 1 (ForwardOnly), got {x!r}")
     return x
+
+
+def _flyable(v: np.ndarray, what: str) -> np.ndarray:
+    """A velocity the vehicle model can fly: at most MAX_SPEED m/s."""
+    speed = float(np.linalg.norm(v))
+    if speed > MAX_SPEED:
+        raise RpcError(f"{what} is {speed:g} m/s; the vehicle flies at most {MAX_SPEED:g} m/s")
+    return v
 
 
 # ---------------------------------------------------------------------- wire values out
@@ -271,6 +287,19 @@ class AirSimApi:
             raise RpcError("vehicle cannot be controlled because it is not in API control mode (enableApiControl)")
         return vehicle
 
+    def _on_map(self, position: np.ndarray, what: str, axes: str = "xyz") -> np.ndarray:
+        """`position` when its `axes` lie on the map: x and y within MAP_MARGIN_M of its square, z
+        from MAX_ALTITUDE_M up to MAP_MARGIN_M below ground; else an RpcError. A pose or goal far
+        off the map is no flight this world serves."""
+        half = self.world.half_extent + MAP_MARGIN_M
+        bounds = {"x": (-half, half), "y": (-half, half), "z": (-MAX_ALTITUDE_M, MAP_MARGIN_M)}
+        for axis, value in zip("xyz", position):
+            low, high = bounds[axis]
+            if axis in axes and not low <= value <= high:
+                raise RpcError(f"{what} {axis} = {value:g} m is off the map {self.world.name!r} (x and y within "
+                               f"+-{half:g} m, z within [{-MAX_ALTITUDE_M:g}, {MAP_MARGIN_M:g}] m)")
+        return position
+
     # -------------------------------------------------------------- session
 
     def ping(self) -> bool:
@@ -325,7 +354,7 @@ class AirSimApi:
         orientation = _quat_in(p.get("orientation"), "pose.orientation")
         ignore = _bool(ignore_collision, "ignore_collision")
         cur = vehicle.state
-        position = np.where(np.isnan(position), cur.position, position)
+        position = self._on_map(np.where(np.isnan(position), cur.position, position), "pose.position")
         orientation = cur.orientation if np.any(np.isnan(orientation)) else _unit(orientation)
         vehicle.set_pose(position, orientation, ignore)
 
@@ -338,7 +367,7 @@ class AirSimApi:
         position = cur.position
         if "position" in m:
             position = _vec3_in(m["position"], "state.position")
-            position = np.where(np.isnan(position), cur.position, position)
+            position = self._on_map(np.where(np.isnan(position), cur.position, position), "state.position")
         orientation = cur.orientation
         if "orientation" in m:
             q = _quat_in(m["orientation"], "state.orientation")
@@ -349,7 +378,7 @@ class AirSimApi:
                 v = _vec3_in(m[key], f"state.{key}")
                 if np.any(np.isnan(v)):
                     raise RpcError(f"state.{key} must not be NaN")
-                velocities[key] = v
+                velocities[key] = _flyable(v, f"state.{key}") if key == "linear_velocity" else v
         vehicle.set_kinematics(position, orientation, ignore_collision=ignore, **velocities)
 
     def _kinematics(self) -> dict:
@@ -418,6 +447,7 @@ class AirSimApi:
         orientation = _unit(_quat_in(p.get("orientation"), "pose.orientation"))
         if np.any(np.isnan(position)):
             raise RpcError("pose.position must not be NaN")
+        self._on_map(position, "pose.position")
         if _vec3_in(scale, "scale").tolist() != [1.0, 1.0, 1.0]:
             raise RpcError("only scale (1, 1, 1) is served")
         if _bool(physics_enabled, "physics_enabled"):
@@ -456,7 +486,7 @@ class AirSimApi:
     def _move_by_velocity(self, frame: str, vx: Any, vy: Any, vz: Any, duration: Any, drivetrain: Any,
                           yaw_mode: Any, vehicle_name: Any) -> bool:
         vehicle = self._controlled(vehicle_name)
-        v = np.array([_number(vx, "vx"), _number(vy, "vy"), _number(vz, "vz")])
+        v = _flyable(np.array([_number(vx, "vx"), _number(vy, "vy"), _number(vz, "vz")]), "the velocity (vx, vy, vz)")
         d, dt, ym = _duration(duration, "duration"), _drivetrain_in(drivetrain), _yaw_mode_in(yaw_mode)
         return self._run(lambda b: vehicle.move_by_velocity(
             v, d, frame=frame, drivetrain=dt, yaw_mode=ym, blocking=b))
@@ -474,7 +504,7 @@ class AirSimApi:
                          vehicle_name: Any = "") -> bool:
         """lookahead and adaptive_lookahead are AirSim path-follower tuning: checked as numbers, not used."""
         vehicle = self._controlled(vehicle_name)
-        goal = np.array([_number(x, "x"), _number(y, "y"), _number(z, "z")])
+        goal = self._on_map(np.array([_number(x, "x"), _number(y, "y"), _number(z, "z")]), "the goal")
         speed, timeout = _speed(velocity), _timeout(timeout_sec)
         dt, ym = _drivetrain_in(drivetrain), _yaw_mode_in(_default_yaw(yaw_mode))
         _number(lookahead, "lookahead")
@@ -486,6 +516,7 @@ class AirSimApi:
                   adaptive_lookahead: Any = 1, vehicle_name: Any = "") -> bool:
         vehicle = self._controlled(vehicle_name)
         zz, speed, timeout = _number(z, "z"), _speed(velocity), _timeout(timeout_sec)
+        self._on_map(np.array([0.0, 0.0, zz]), "the goal", axes="z")
         ym = _yaw_mode_in(_default_yaw(yaw_mode))
         _number(lookahead, "lookahead")
         _number(adaptive_lookahead, "adaptive_lookahead")
@@ -523,6 +554,8 @@ class AirSimApi:
             raise RpcError("external cameras are not served (external=False)")
         if not isinstance(requests, list):
             raise RpcError(f"requests must be an array of ImageRequest, got {type(requests).__name__}")
+        if len(requests) > MAX_IMAGE_REQUESTS:
+            raise RpcError(f"{len(requests)} image requests in one call; at most {MAX_IMAGE_REQUESTS} are served")
         parsed = [_image_request(r, i) for i, r in enumerate(requests)]
         specs = [self._camera(r["camera_name"]) for r in parsed]
         s = vehicle.state
@@ -585,8 +618,8 @@ def _default_yaw(yaw_mode: Any) -> Any:
 
 def _speed(x: Any) -> float:
     v = _number(x, "velocity")
-    if v <= 0:
-        raise RpcError(f"velocity must be > 0 m/s, got {v}")
+    if not 0 < v <= MAX_SPEED:
+        raise RpcError(f"velocity must be > 0 m/s and at most {MAX_SPEED:g} (the vehicle's top speed), got {v}")
     return v
 
 
@@ -599,18 +632,14 @@ def _unit(q: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------------- serving
 
-def _settings(settings_path: Path | None) -> dict:
-    return default_settings_json() if settings_path is None else json.loads(Path(settings_path).read_text())
-
-
 class SimServer:
     """An AirSimApi behind an RpcServer; `start()` serves on a thread (tests), `serve_forever()` blocks."""
 
     def __init__(self, world: World, *, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
                  settings_path: Path | None = None, **api_kwargs: Any) -> None:
-        settings = _settings(settings_path)
-        vehicle_name = next(iter(settings.get("Vehicles") or {"Drone_1": None}))
-        self.api = AirSimApi(world, camera_table_from_settings(settings), vehicle_name=vehicle_name, **api_kwargs)
+        settings = read_settings(settings_path)
+        cameras = camera_table_from_settings(settings)  # checks the shape: a first vehicle is there
+        self.api = AirSimApi(world, cameras, vehicle_name=next(iter(settings["Vehicles"])), **api_kwargs)
         self.rpc = RpcServer(self.api.handlers(), host, port)
 
     @property
@@ -651,6 +680,10 @@ def serve(map_name: str, *, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
 
         threading.Thread(target=watch, name="stdin-watch", daemon=True).start()
     print(f"serving {map_name} on {bound_host}:{bound_port}", flush=True)
+    if not ipaddress.ip_address(bound_host).is_loopback:
+        print(f"warning: {bound_host}:{bound_port} is reachable from other machines and the AirSim protocol has no "
+              "authentication: anyone who reaches it can drive the vehicle and hold the simulator", file=sys.stderr,
+              flush=True)
     try:
         server.serve_forever()
     except KeyboardInterrupt:

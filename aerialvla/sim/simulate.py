@@ -299,11 +299,11 @@ def simulate(
     records its settings (`claim_folder`): resuming with others raises `RecordingMismatch`."""
     t0 = time.monotonic()
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     for m in maps:
-        style_of(m)  # unknown map names fail here, before any work
+        style_of(m)  # bad or unknown map names fail here, before anything is written
     if splits is not None and (unknown := set(splits) - set(SPLITS)):
         raise ValueError(f"unknown split(s) {sorted(unknown)}; choose from {', '.join(SPLITS)}")
+    out_dir.mkdir(parents=True, exist_ok=True)
     claim_folder(out_dir, recording_settings(seed, profile, images))
     wanted = [(m, i) for m in maps for i in range(episodes[m] if isinstance(episodes, Mapping) else episodes)
               if splits is None or split_of(m, i) in splits]

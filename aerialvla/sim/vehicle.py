@@ -49,6 +49,9 @@ POSITION_TOLERANCE = 0.1  # m: move_to_position is done this close to its goal
 POSITION_TAU = 1.0  # s: position-loop time constant (critically damped with velocity_tau <= 0.25)
 FORWARD_MIN_SPEED = 0.05  # m/s: below this horizontal speed ForwardOnly holds the heading
 HOVER_REST_SPEED = 1e-3  # m/s: hover() is done when the vehicle is this still
+# m/s: the fastest the model is flown (a fast multirotor's top speed; the expert cruises at 8 at
+# most). The server refuses faster commands: collision sweeps cost time in proportion to speed.
+MAX_SPEED = 20.0
 
 FORWARD_ONLY = 1  # AirSim DrivetrainType
 MAX_DEGREE_OF_FREEDOM = 0

@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import json
 import shutil
-from contextlib import nullcontext
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -56,9 +57,9 @@ def read_meta(folder: Path) -> dict[str, Any]:
     except FileNotFoundError:
         raise CheckpointError(f"{folder} is not a checkpoint of this toolkit (no {META}; train one with "
                               "`aerialvla-data train`)") from None
-    except json.JSONDecodeError as e:
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise CheckpointError(f"{folder / META} does not parse: {e}") from None
-    if meta.get("format") != FORMAT or meta.get("kind") not in KINDS:
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("kind") not in KINDS:
         raise CheckpointError(f"{folder / META} is not an {FORMAT} description")
     if meta.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{folder} has checkpoint format version {meta.get('format_version')}, "
@@ -66,9 +67,92 @@ def read_meta(folder: Path) -> dict[str, Any]:
     return meta
 
 
+def _json_object(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"{path} cannot be read: {e}") from None
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{path} is not a JSON object")
+    return data
+
+
+def _check_safetensors(path: Path) -> None:
+    """The header parses and its tensors cover the file exactly (safetensors checks both on open,
+    reading no tensor data): a truncated, empty or padded file is refused."""
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(str(path), framework="pt"):
+            pass
+    except (OSError, SafetensorError) as e:
+        raise CheckpointError(f"{path} is not a complete safetensors file ({str(e).splitlines()[0]})") from None
+
+
+def _check_sizes(folder: Path, config: dict[str, Any], meta: dict[str, Any]) -> None:
+    """A compact checkpoint's config.json builds the model its training config records, so no
+    other model is built; from_pretrained would otherwise fill any part the file leaves out with
+    transformers' defaults (a 7B language model, a CLIP tower). The vocabulary is checked against
+    the tokenizer once it is loaded."""
+    from aerialvla.vla.model import IMAGE_SIZE, MAX_POSITIONS
+    from aerialvla.vla.tower import MODEL_TYPE
+
+    tc = meta.get("training_config")
+    if not isinstance(tc, dict):
+        raise CheckpointError(f"{folder / META} records no training config")
+    text, vision = config.get("text_config"), config.get("vision_config")
+    if config.get("model_type") != "llava" or not isinstance(text, dict) or not isinstance(vision, dict):
+        raise CheckpointError(f"{folder / 'config.json'} is not a Llava config with a text_config and a vision_config")
+    want_text = {"model_type": "llama", "hidden_size": tc.get("lm_hidden"),
+                 "intermediate_size": tc.get("lm_intermediate"), "num_hidden_layers": tc.get("lm_layers"),
+                 "num_attention_heads": tc.get("lm_heads"), "num_key_value_heads": tc.get("lm_heads"),
+                 "max_position_embeddings": MAX_POSITIONS}
+    if tc.get("tower") == "siglip":
+        want_vision = {"model_type": "siglip_vision_model", "hidden_size": tc.get("siglip_hidden"),
+                       "intermediate_size": tc.get("siglip_intermediate"), "num_hidden_layers": tc.get("siglip_layers"),
+                       "num_attention_heads": tc.get("siglip_heads"), "patch_size": tc.get("siglip_patch"),
+                       "image_size": IMAGE_SIZE}
+    else:
+        want_vision = {"model_type": MODEL_TYPE, "feature": tc.get("tower_feature"), "image_size": IMAGE_SIZE}
+    for part, got, want in (("text_config", text, want_text), ("vision_config", vision, want_vision)):
+        for key, value in want.items():
+            if got.get(key) != value or type(got.get(key)) is not type(value):
+                raise CheckpointError(f"{folder / 'config.json'}: {part}.{key} is {got.get(key)!r}, its training "
+                                      f"config makes it {value!r}")
+
+
+def check_checkpoint(folder: Path, meta: dict[str, Any]) -> None:
+    """Every file `load_model` reads is there and well formed, before any model is built; a LoRA
+    checkpoint's base is an existing local folder (never a hub repository id)."""
+    from aerialvla.vla.model import BaseModelError, read_base_config
+
+    weights = {"compact": "model.safetensors", "lora": "adapter_model.safetensors"}[meta["kind"]]
+    config = {"compact": "config.json", "lora": "adapter_config.json"}[meta["kind"]]
+    for name in (config, weights, "tokenizer.json", "tokenizer_config.json", "preprocessor_config.json"):
+        if not (folder / name).is_file():
+            raise CheckpointError(f"{folder} lacks {name}: not a complete checkpoint")
+    for name in (config, "tokenizer.json", "tokenizer_config.json", "preprocessor_config.json"):
+        _json_object(folder / name)
+    _check_safetensors(folder / weights)
+    if meta["kind"] == "compact":
+        _check_sizes(folder, _json_object(folder / config), meta)
+    else:
+        base = meta.get("base")
+        if not (isinstance(base, str) and base and Path(base).is_dir()):
+            raise CheckpointError(f"{folder}: its base {base!r} is not a local folder (a LoRA checkpoint's base "
+                                  "is read from disk, never from a model hub)")
+        try:
+            read_base_config(Path(base))
+        except BaseModelError as e:
+            raise CheckpointError(f"{folder}: {e}") from None
+
+
 def load_model(folder: Path, meta: dict[str, Any], *, device: torch.device | None = None) -> tuple[Any, Any, Any]:
     """(model in eval mode, tokenizer, preprocessing) of a checkpoint; a LoRA checkpoint's adapter
-    is merged into its base."""
+    is merged into its base. Only local files are read (`check_checkpoint` first), a compact
+    model's weights only from its safetensors; CheckpointError (one line) for anything that does
+    not load."""
+    from huggingface_hub.errors import StrictDataclassError
     from transformers import AutoTokenizer, LlavaForConditionalGeneration
     from transformers.utils import logging as hf_logging
 
@@ -78,20 +162,48 @@ def load_model(folder: Path, meta: dict[str, Any], *, device: torch.device | Non
     hf_logging.disable_progress_bar()
     folder = Path(folder)
     device = device or torch.device("cpu")
+    check_checkpoint(folder, meta)
     try:
-        tokenizer = AutoTokenizer.from_pretrained(folder)
-        preprocess = ImagePreprocessor.from_hf(json.loads((folder / "preprocessor_config.json").read_text()))
+        tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
+        preprocess = ImagePreprocessor.from_hf(_json_object(folder / "preprocessor_config.json"))
         if meta["kind"] == "compact":
-            model = LlavaForConditionalGeneration.from_pretrained(folder)
+            vocab = _json_object(folder / "config.json")["text_config"]["vocab_size"]
+            if vocab != len(tokenizer):
+                raise CheckpointError(f"{folder / 'config.json'}: text_config.vocab_size is {vocab!r}, its tokenizer "
+                                      f"has {len(tokenizer)} tokens")
+            with _quiet_transformers():  # a mismatch is reported in one line below, not as a table
+                model, info = LlavaForConditionalGeneration.from_pretrained(
+                    folder, local_files_only=True, use_safetensors=True, output_loading_info=True)
+            if info["missing_keys"] or info["unexpected_keys"]:
+                raise CheckpointError(f"{folder / 'model.safetensors'} does not hold the weights its config names "
+                                      f"({len(info['missing_keys'])} missing, {len(info['unexpected_keys'])} unexpected)")
         else:
             from peft import PeftModel
 
             dtype = torch.bfloat16 if device.type == "cuda" else torch.float32
-            base = LlavaForConditionalGeneration.from_pretrained(meta["base"], dtype=dtype)
-            model = PeftModel.from_pretrained(base, folder).merge_and_unload()
-    except (OSError, ValueError, KeyError) as e:
-        raise CheckpointError(f"cannot load the checkpoint {folder}: {str(e).splitlines()[0]}") from None
+            with _quiet_transformers():
+                base = LlavaForConditionalGeneration.from_pretrained(meta["base"], dtype=dtype, local_files_only=True)
+                model = PeftModel.from_pretrained(base, folder, local_files_only=True).merge_and_unload()
+    except CheckpointError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError, RuntimeError, StrictDataclassError) as e:
+        # a config's type error names the field on its first line and the types on the second
+        detail = " ".join(line.strip() for line in str(e).strip().splitlines()[:2]) or type(e).__name__
+        raise CheckpointError(f"cannot load the checkpoint {folder}: {detail}") from None
     return model.to(device).eval(), tokenizer, preprocess
+
+
+@contextmanager
+def _quiet_transformers() -> Iterator[None]:
+    """transformers' warnings off (its multi-line load report among them), then restored."""
+    from transformers.utils import logging as hf_logging
+
+    before = hf_logging.get_verbosity()
+    hf_logging.set_verbosity_error()
+    try:
+        yield
+    finally:
+        hf_logging.set_verbosity(before)
 
 
 def checkpoint_decode(meta: dict[str, Any], decode: str | None = None) -> str:

@@ -78,28 +78,32 @@ class TrainConfig:
             raise ConfigError(f"tower must be 'efficientnet-lite0' or 'siglip', got {self.tower!r}")
         if self.tower_feature not in ("head", "blocks"):
             raise ConfigError(f"tower_feature must be 'head' or 'blocks', got {self.tower_feature!r}")
+        for name, (low, high, low_ok) in _FLOAT_RANGES.items():
+            value = getattr(self, name)
+            if value is None:  # minutes: the epochs count the steps
+                continue
+            if not (math.isfinite(value) and (low <= value if low_ok else low < value) and value < high):
+                wanted = (f"{'>=' if low_ok else '>'} {low:g}" if math.isinf(high)
+                          else f"in {'[' if low_ok else '('}{low:g}, {high:g})")
+                raise ConfigError(f"{name} must be a finite number {wanted}, got {value}")
+        for name, least in _INT_MINIMA.items():
+            value = getattr(self, name)
+            if value is not None and value < least:
+                raise ConfigError(f"{name} must be at least {least}, got {value}")
+        # the language model and the SigLIP tower split their width evenly across attention heads;
+        # Llama's rotary embedding rotates pairs of a head's channels
+        for width, heads, even in (("lm_hidden", "lm_heads", True), ("siglip_hidden", "siglip_heads", False)):
+            w, h = getattr(self, width), getattr(self, heads)
+            if w % h or even and (w // h) % 2:
+                raise ConfigError(f"{width} ({w}) must be a multiple of {heads} ({h})"
+                                  + (" with an even head size" if even else ""))
         if self.batch_size < 1 or self.micro_batch_size < 1 or self.batch_size % self.micro_batch_size:
             raise ConfigError(f"batch_size ({self.batch_size}) must be a positive multiple of micro_batch_size "
                               f"({self.micro_batch_size})")
-        if self.minutes is None and not self.epochs > 0:
-            raise ConfigError(f"epochs must be positive, got {self.epochs}")
-        if self.minutes is not None and not self.minutes > 0:
-            raise ConfigError(f"minutes must be positive, got {self.minutes}")
-        if not 0.0 <= self.val_fraction < 1.0:
-            raise ConfigError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
-        if not 0.0 <= self.warmup < 1.0:
-            raise ConfigError(f"warmup must be in [0, 1), got {self.warmup}")
-        for name in ("repeat_turn", "repeat_land", "shuffle_buffer", "checkpoint_every", "log_every"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.threads < 1:
-            raise ConfigError(f"threads must be at least 1, got {self.threads}")
         if self.decode not in DECODE_RULES:
             raise ConfigError(f"unknown decode rule {self.decode!r}; known: {', '.join(DECODE_RULES)}")
         if any(not (math.isfinite(w) and w >= 0) for w in self.run_weights) or (self.run_weights and not any(self.run_weights)):
             raise ConfigError(f"run_weights must be finite, >= 0 and not all 0, got {list(self.run_weights)}")
-        if self.workers < 0:
-            raise ConfigError(f"workers must be >= 0, got {self.workers}")
 
     @property
     def accumulation(self) -> int:
@@ -123,6 +127,21 @@ class TrainConfig:
         for k in ("decode", "workers", "checkpoint_every", "log_every", "feature_cache"):
             d.pop(k)
         return stable_hash(d)
+
+
+# Every float field: (lowest, highest, whether the lowest itself is allowed); finite and below the highest.
+_FLOAT_RANGES: dict[str, tuple[float, float, bool]] = {
+    "lora_dropout": (0.0, 1.0, True), "epochs": (0.0, math.inf, False), "minutes": (0.0, math.inf, False),
+    "lr": (0.0, math.inf, False), "weight_decay": (0.0, math.inf, True), "warmup": (0.0, 1.0, True),
+    "grad_clip": (0.0, math.inf, False), "val_fraction": (0.0, 1.0, True), "turn_dpsi_weight": (0.0, math.inf, True),
+}
+# Every integer field: its least value (None, where allowed, is not checked); numpy's seeded
+# generators refuse a negative seed.
+_INT_MINIMA: dict[str, int] = {
+    **{f"{part}_{size}": 1 for part in ("siglip", "lm") for size in ("hidden", "layers", "heads", "intermediate")},
+    "siglip_patch": 1, "lora_r": 1, "lora_alpha": 1, "shuffle_buffer": 1, "repeat_turn": 1, "repeat_land": 1,
+    "threads": 1, "workers": 0, "checkpoint_every": 1, "log_every": 1, "max_val_frames": 1, "seed": 0,
+}
 
 
 # The paper's recipe (AdamW, weight decay 0.03, cosine, peak 2e-4, 5% warm-up, global batch 64,

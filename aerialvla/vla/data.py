@@ -36,7 +36,7 @@ import torch
 from aerialvla.actions import action_text, parse_action_text
 from aerialvla.errors import AerialVLAError
 from aerialvla.mosaic import decode_jpeg_rgb
-from aerialvla.run_manifest import MANIFEST_FILE, RunManifest
+from aerialvla.run_manifest import MANIFEST_FILE, RunManifest, run_file
 from aerialvla.shard_schema import METADATA_KEY
 from aerialvla.vla.tokenizer import Example
 from pipeline.hashing import sha256_file
@@ -106,7 +106,7 @@ def open_runs(runs: Sequence[Path]) -> ShardIndex:
         if not shards:
             raise DatasetError(f"{run} holds no Parquet shard (no frame was kept)")
         for rel in shards:
-            path = run / rel
+            path = run_file(run, rel)
             pf = pq.ParquetFile(path)
             presets[str(path)] = json.loads(pf.schema_arrow.metadata[METADATA_KEY])["preset"]
             sizes = tuple(pf.metadata.row_group(g).num_rows for g in range(pf.metadata.num_row_groups))

@@ -24,6 +24,7 @@ from aerialvla.vla.config import TrainConfig
 DAGGER_DATA = Path("data/dagger")
 RUNS = Path("runs")
 FINAL_OUT = RUNS / "train"
+RECIPE_FEATURES = RUNS / "features"  # one cache per run, shared by every round's training
 
 
 @dataclass(frozen=True)

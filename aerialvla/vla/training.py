@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
+import re
 import shutil
 import sys
 import time
@@ -33,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
@@ -73,6 +76,7 @@ from pipeline.atomic import remove_stale_temps, write_bytes_atomic, write_json_a
 
 RUN_FILE = "run.json"
 STATE_POINTER = "state.json"
+STATE_NAME = re.compile(r"state-\d{7}")  # what save_state names a state folder
 VAL_BATCH = 64
 TIMING_STEPS = 4  # steps timed to turn --minutes into a step count
 
@@ -174,22 +178,41 @@ def save_state(out: Path, step: int, model: torch.nn.Module, optimizer: torch.op
 
 
 def load_state(out: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, scheduler: Any) -> dict[str, Any] | None:
+    """The state OUT/state.json points to, loaded into the model, optimizer and schedule (None: no
+    state yet). The pointer may only name a state folder of OUT, and optim.pt is read with the
+    safe unpickler (tensors and plain values), so a crafted state cannot run code or read
+    another folder; a damaged one is a TrainingRunError."""
     pointer = out / STATE_POINTER
     if not pointer.is_file():
         return None
-    folder = out / json.loads(pointer.read_text())["state"]
-    weights = load_file(str(folder / "trainable.safetensors"))
+    try:
+        name = json.loads(pointer.read_text()).get("state")
+    except (UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+        raise TrainingRunError(f"{pointer} is not a state pointer; pass --force to start over") from None
+    if not (isinstance(name, str) and STATE_NAME.fullmatch(name)):
+        raise TrainingRunError(f"{pointer} names {name!r}, not a state folder of {out} (state-NNNNNNN); "
+                               "pass --force to start over")
+    folder = out / name
     params = dict(model.named_parameters())
-    with torch.no_grad():
-        for name, value in weights.items():
-            params[name].copy_(value)
-    saved = torch.load(folder / "optim.pt", weights_only=False)
-    optimizer.load_state_dict(saved["optimizer"])
-    scheduler.load_state_dict(saved["scheduler"])
-    torch.set_rng_state(saved["rng"]["torch"])
-    if "cuda" in saved["rng"] and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(saved["rng"]["cuda"])
-    return json.loads((folder / "progress.json").read_text())
+    try:
+        weights = load_file(str(folder / "trainable.safetensors"))
+        saved = torch.load(folder / "optim.pt", weights_only=True)
+        with torch.no_grad():
+            for key, value in weights.items():
+                params[key].copy_(value)
+        optimizer.load_state_dict(saved["optimizer"])
+        scheduler.load_state_dict(saved["scheduler"])
+        torch.set_rng_state(saved["rng"]["torch"])
+        if "cuda" in saved["rng"] and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(saved["rng"]["cuda"])
+        progress = json.loads((folder / "progress.json").read_text())
+        return {"step": int(progress["step"]), "ce": float(progress["ce"]), "tokens": int(progress["tokens"])}
+    except pickle.UnpicklingError:
+        raise TrainingRunError(f"cannot resume from {folder} (optim.pt holds more than tensors and plain values); "
+                               "pass --force to start over") from None
+    except (OSError, SafetensorError, KeyError, TypeError, ValueError, RuntimeError) as e:
+        detail = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise TrainingRunError(f"cannot resume from {folder} ({detail}); pass --force to start over") from None
 
 
 def _truncate_metrics(path: Path, step: int) -> None:

@@ -54,6 +54,18 @@ def test_a_bad_policy_is_refused_before_the_default_set_is_recorded(tmp_path: Pa
     assert not (tmp_path / "data").exists() and not (tmp_path / "runs").exists()
 
 
+@pytest.mark.parametrize("client, message", [
+    ("nope", "unknown AirSim client package 'nope'; choose one of cosysairsim, airsim"),
+    ("airsim", "the airsim client package is not installed"),
+])
+def test_a_client_that_cannot_be_imported_is_refused_before_anything_is_written(tiny_source: Path, tmp_path: Path,
+                                                                              monkeypatch, client, message):
+    monkeypatch.setitem(sys.modules, "airsim", None)  # not installed, whatever this machine has
+    one_error_line(invoke("--source", tiny_source, "--out", tmp_path / "out", "--policy", "hint", "--client", client,
+                          "--quiet"), message)
+    assert not (tmp_path / "out").exists()  # an eval.json there would refuse the next valid run
+
+
 def test_a_folder_that_is_not_a_checkpoint(tiny_source: Path, tmp_path: Path):
     (tmp_path / "ckpt").mkdir()
     one_error_line(invoke("--source", tiny_source, "--out", tmp_path / "out", "--policy", tmp_path / "ckpt", "--quiet"),

@@ -138,3 +138,39 @@ def test_bad_label_file_quarantines_the_trajectory(round_dir: Path, tmp_path: Pa
     (bad / "LowTown" / traj.name / tu.EXPERT_LABELS_FILE).write_text(json.dumps(doc))
     with pytest.raises(LayoutError, match="frame 0"):
         tu.read_expert_labels(bad / "LowTown" / traj.name)
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["--beta", "1.5"], ["--beta must be in [0, 1]"]),
+    (["--policy", "walk"], ["unknown policy 'walk'"]),
+    (["--policy", "expert", "--beta", "0.5"], ["privileged"]),
+    (["--control", "wobble"], ["unknown --control"]),
+    (["--decode", "sideways"], ["unknown decode rule"]),
+    (["--maps", "Atlantis"], ["no training episode on map(s) ['Atlantis']"]),
+])
+def test_bad_input_is_one_line_and_writes_nothing(train_source: Path, tmp_path: Path, args, needles) -> None:
+    from cli_errors import one_error_line
+    from typer.testing import CliRunner
+
+    from aerialvla.cli import app
+
+    base = {"--policy": "hint", "--beta": "0.5", "--control": "paper"}
+    for flag, value in zip(args[::2], args[1::2]):
+        base[flag] = value
+    argv = ["dagger", "--out", str(tmp_path / "r"), "--source", str(train_source), "--quiet", "--workers", "1"]
+    for flag, value in base.items():
+        argv += [flag, value]
+    one_error_line(CliRunner().invoke(app, argv), *needles)
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_test_split_source_is_refused_before_anything_flies(tiny_source: Path, tmp_path: Path) -> None:
+    from cli_errors import one_error_line
+    from typer.testing import CliRunner
+
+    from aerialvla.cli import app
+
+    result = CliRunner().invoke(app, ["dagger", "--policy", "hint", "--out", str(tmp_path / "r"), "--source",
+                                      str(tiny_source), "--quiet", "--workers", "1"])
+    one_error_line(result, "no episode of split(s) train")
+    assert not (tmp_path / "r").exists()

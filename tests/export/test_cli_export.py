@@ -97,6 +97,14 @@ def test_tampered_shard_fails_validation(run: Path, tmp_path: Path) -> None:
     assert not (bad / "lerobot").exists() and not list(bad.glob(".lerobot*"))
 
 
+def test_truncated_ledger_fails_validation(run: Path, tmp_path: Path) -> None:
+    bad = broken_copy(run, tmp_path)
+    ledger = bad / "ledger.parquet"
+    ledger.write_bytes(ledger.read_bytes()[:-8])
+    one_error_line(invoke("export", "lerobot", bad), "does not validate", f"{ledger} cannot be read (")
+    assert not (bad / "lerobot").exists() and not list(bad.glob(".lerobot*"))
+
+
 def test_missing_shard(run: Path, tmp_path: Path) -> None:
     bad = broken_copy(run, tmp_path)
     (bad / "shards" / "parquet" / "test_seen" / "shard-00000.parquet").unlink()

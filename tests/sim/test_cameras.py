@@ -3,7 +3,11 @@ import math
 
 import numpy as np
 import pytest
+from cli_errors import one_error_line
+from typer.testing import CliRunner
 
+from aerialvla.cli import app
+from aerialvla.errors import SettingsError
 from aerialvla.geometry import quat_from_euler
 from aerialvla.sim.cameras import (
     CAMERA_FOLDERS,
@@ -62,6 +66,41 @@ def test_settings_without_cameras_is_an_error():
         camera_table_from_settings({"SettingsVersion": 1.2})
     with pytest.raises(ValueError, match="Cameras"):
         camera_table_from_settings({"Vehicles": {"Drone_1": {"VehicleType": "SimpleFlight"}}})
+
+
+def _one_camera(**camera: object) -> dict:
+    return {"Vehicles": {"Drone_1": {"Cameras": {"FrontCamera": camera}}}}
+
+
+@pytest.mark.parametrize("settings, message", [
+    ([1], "settings.json must be a JSON object, got [1]"),
+    ({"Vehicles": 5}, "settings.json Vehicles must be a JSON object, got 5"),
+    ({"Vehicles": {"Drone_1": []}}, "settings.json vehicle 'Drone_1' must be a JSON object, got []"),
+    ({"Vehicles": {"Drone_1": {"Cameras": "FrontCamera"}}},
+     "settings.json vehicle 'Drone_1' Cameras must be a JSON object, got 'FrontCamera'"),
+    (_one_camera(X="1"), "settings.json camera 'FrontCamera' X must be a finite number, got '1'"),
+    (_one_camera(Yaw=math.nan), "settings.json camera 'FrontCamera' Yaw must be a finite number, got nan"),
+    (_one_camera(CaptureSettings=3), "settings.json camera 'FrontCamera' CaptureSettings must be a list, got 3"),
+    (_one_camera(CaptureSettings=[7]), "settings.json camera 'FrontCamera' CaptureSettings entry must be a JSON object"),
+    (_one_camera(CaptureSettings=[{"Width": 0}]),
+     "settings.json camera 'FrontCamera' Width must be a positive integer, got 0"),
+    (_one_camera(CaptureSettings=[{"FOV_Degrees": 180}]),
+     "settings.json camera 'FrontCamera' FOV_Degrees must be a finite number in (0, 180), got 180"),
+])
+def test_settings_of_another_shape_are_settings_errors(settings, message):
+    with pytest.raises(SettingsError) as e:
+        camera_table_from_settings(settings)
+    assert str(e.value).startswith(message)
+
+
+def test_sim_serve_with_settings_of_another_shape_exits_2(tmp_path):
+    path = tmp_path / "settings.json"
+    path.write_text(json.dumps({"Vehicles": 5}))
+    r = CliRunner().invoke(app, ["sim", "serve", "--map", "CityBlocks", "--settings", str(path)])
+    one_error_line(r, "settings.json Vehicles must be a JSON object, got 5")
+    path.write_text('{"Vehicles"')
+    one_error_line(CliRunner().invoke(app, ["sim", "serve", "--map", "CityBlocks", "--settings", str(path)]),
+                   f"cannot read settings {path}: ")
 
 
 @pytest.mark.parametrize(

@@ -91,10 +91,15 @@ def params(rng: np.random.Generator, method):
     return [value(rng) for _ in range(rng.integers(0, 11))]
 
 
-def is_request(msg) -> bool:
-    """The server's rule for an answerable request (see aerialvla.sim.rpc)."""
-    return (isinstance(msg, list) and len(msg) == 4 and type(msg[0]) is int and msg[0] == 0
-            and type(msg[1]) is int and 0 <= msg[1] <= 2**32 - 1)
+def is_notification(msg) -> bool:
+    return isinstance(msg, list) and len(msg) == 3 and type(msg[0]) is int and msg[0] == 2
+
+
+def is_answered(msg) -> bool:
+    """The server's rule for a message it answers (see aerialvla.sim.rpc): a msgid in second place,
+    unless the message is a notification or a response."""
+    return (isinstance(msg, list) and len(msg) >= 2 and type(msg[1]) is int and 0 <= msg[1] <= 2**32 - 1
+            and not is_notification(msg) and not (type(msg[0]) is int and msg[0] == 1))
 
 
 def connect(port: int) -> socket.socket:
@@ -166,12 +171,14 @@ def test_fuzzed_traffic_gets_answers_or_drops_and_the_server_keeps_serving(serve
                 msg[0] = 0
             with connect(port) as s:
                 s.sendall(msgpack.packb(msg, use_bin_type=True))
-                if is_request(msg):
+                if is_answered(msg):
                     reply = read_message(s, msgpack.Unpacker(raw=False, strict_map_key=False))
                     assert reply is not None and reply[:2] == [1, msg[1]]
                     assert len(reply) == 4 and (reply[2] is None or isinstance(reply[2], str))
+                    if not (len(msg) == 4 and type(msg[0]) is int and msg[0] == 0):  # not a request: an error
+                        assert reply[2].startswith("invalid message:") and reply[3] is None
                     counts["answered"] += 1
-                elif not (isinstance(msg, list) and len(msg) == 3 and type(msg[0]) is int and msg[0] == 2):
+                elif not is_notification(msg):
                     assert closed_by_server(s)
                     counts["dropped"] += 1
         else:  # random bytes or a truncated request, then the peer hangs up
@@ -224,7 +231,7 @@ def test_framing_split_batched_notified_and_oversized(server) -> None:
         s.sendall(msgpack.packb([0, 5, 42, []]) + msgpack.packb([0, 6, "ping", {}]))
         assert read_message(s, unpacker)[2].startswith("invalid request: method name")
         assert read_message(s, unpacker)[2].startswith("invalid request: params")
-        # a response or an unknown message type is not a request: the connection is dropped
+        # a response sent to the server is never answered: the connection is dropped
         s.sendall(msgpack.packb([1, 7, None, None]))
         assert closed_by_server(s)
     with connect(port) as s:

@@ -27,7 +27,7 @@ def test_missing_foreign_and_other_preset_checkpoints_are_refused_in_one_line(tr
     broken = tmp_path / "broken"
     shutil.copytree(trained / "checkpoint", broken)
     (broken / "model.safetensors").unlink()
-    with pytest.raises(CheckpointError, match=r"cannot load the checkpoint"):
+    with pytest.raises(CheckpointError, match=r"broken lacks model.safetensors: not a complete checkpoint"):
         load_policy(str(broken))
     (broken / "aerialvla.json").write_text("{not json")
     with pytest.raises(CheckpointError, match=r"aerialvla.json does not parse"):

@@ -5,6 +5,7 @@ import json
 import shutil
 
 import pytest
+from cli_errors import one_error_line
 from typer.testing import CliRunner
 from vla_factory import TINY, rewrite_action_text
 
@@ -72,3 +73,30 @@ def test_help_names_every_option():
     for opt in ("--run", "--out", "--model", "--base", "--config", "--epochs", "--minutes", "--batch-size", "--seed",
                 "--resume", "--force", "--workers", "--quiet"):
         assert opt in r.output, opt
+
+
+@pytest.mark.parametrize("toml, message", [
+    ("lr = nan\n", "lr must be a finite number > 0, got nan"),
+    ("lm_heads = 5\n", "lm_hidden (192) must be a multiple of lm_heads (5) with an even head size"),
+])
+def test_a_bad_training_config_is_refused_before_any_work(tiny_run, tmp_path, toml, message):
+    (tmp_path / "bad.toml").write_text(toml)
+    one_error_line(invoke("train", "--run", tiny_run, "--out", tmp_path / "o", "--config", tmp_path / "bad.toml",
+                          "--quiet"), message)
+    assert not (tmp_path / "o").exists()  # no features extracted, no half-made run to --resume
+
+
+def test_a_run_given_twice_is_refused(tiny_run, tmp_path):
+    one_error_line(invoke("train", "--run", tiny_run, "--run", tiny_run, "--out", tmp_path / "o", "--quiet"),
+                   f"run {tiny_run} is given twice")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_truncated_ledger_is_one_line(tiny_run, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    ledger = run / "ledger.parquet"
+    ledger.write_bytes(ledger.read_bytes()[:-8])
+    one_error_line(invoke("train", "--run", run, "--out", tmp_path / "o", "--quiet"),
+                   f"{run} is not a usable curated run: {ledger} cannot be read (")
+    assert not (tmp_path / "o").exists()

@@ -1,3 +1,5 @@
+import math
+
 import pytest
 
 from aerialvla.errors import ConfigError
@@ -32,7 +34,19 @@ def test_compact_defaults_and_integer_floats():
     ({"tower": "resnet"}, "tower must be"),
     ({"val_fraction": 1.0}, "val_fraction"),
     ({"repeat_turn": 0}, "repeat_turn must be at least 1"),
-    ({"minutes": 0.0}, "minutes must be positive"),
+    ({"minutes": 0.0}, "minutes must be a finite number > 0"),
+    ({"lr": math.nan}, r"^lr must be a finite number > 0, got nan$"),
+    ({"grad_clip": math.inf}, r"^grad_clip must be a finite number > 0, got inf$"),
+    ({"weight_decay": -0.1}, r"^weight_decay must be a finite number >= 0, got -0.1$"),
+    ({"lora_dropout": 1.0}, r"^lora_dropout must be a finite number in \[0, 1\), got 1.0$"),
+    ({"turn_dpsi_weight": math.nan}, "turn_dpsi_weight must be a finite number >= 0"),
+    ({"epochs": math.nan, "minutes": 5.0}, "epochs must be a finite number > 0"),
+    ({"seed": -1}, r"^seed must be at least 0, got -1$"),
+    ({"lm_layers": 0}, r"^lm_layers must be at least 1, got 0$"),
+    ({"max_val_frames": 0}, "max_val_frames must be at least 1"),
+    ({"lm_heads": 5}, r"^lm_hidden \(192\) must be a multiple of lm_heads \(5\) with an even head size$"),
+    ({"lm_heads": 64}, r"lm_hidden \(192\) must be a multiple of lm_heads \(64\)"),  # head size 3
+    ({"siglip_heads": 5}, r"^siglip_hidden \(192\) must be a multiple of siglip_heads \(5\)$"),
 ])
 def test_bad_values_are_config_errors(overrides, message):
     with pytest.raises(ConfigError, match=message):
