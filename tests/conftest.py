@@ -130,6 +130,6 @@ def make_run(tmp_path: Path) -> Callable[..., Run]:
 # The training tests' tiny curated run and tiny finished training (tests/vla_factory.py), built
 # once per session for every module that asks (a fixture imported into each module would be one
 # per module).
-from vla_factory import tiny_run, trained  # noqa: E402,F401
+from vla_factory import tiny_base, tiny_run, trained  # noqa: E402,F401
 # The session's one local Ray (tests/ray_cluster.py), likewise shared by every module that asks.
 from ray_cluster import ray_cluster  # noqa: E402,F401

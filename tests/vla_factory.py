@@ -75,6 +75,44 @@ def rewrite_action_text(run: Path, shard: str, row: int, text: str) -> None:
     (run / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
 
 
+TINY_BASE_LAYERS = 2
+
+
+def write_tiny_base(folder: Path) -> Path:
+    """A tiny random Llava checkpoint saved as a user's --base folder would be: a CLIP tower in the
+    Llava-1.5 layout (strategy "default", feature layer -2), its tokenizer and processor config."""
+    import torch
+    from transformers import CLIPVisionConfig, LlamaConfig, LlavaConfig, LlavaForConditionalGeneration
+
+    from aerialvla.prompt import build_prompt
+    from aerialvla.vla.tokenizer import build_tokenizer
+
+    tok = build_tokenizer([build_prompt("to your left", "the left target box"), build_prompt("forward-right", "anything")])
+    vision = CLIPVisionConfig(hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2,
+                              image_size=32, patch_size=8, projection_dim=32)
+    text = LlamaConfig(vocab_size=len(tok), hidden_size=32, intermediate_size=64, num_hidden_layers=TINY_BASE_LAYERS,
+                       num_attention_heads=2, num_key_value_heads=2, max_position_embeddings=256,
+                       bos_token_id=tok.bos_token_id, eos_token_id=tok.eos_token_id, pad_token_id=tok.pad_token_id)
+    config = LlavaConfig(vision_config=vision, text_config=text, image_token_index=tok.convert_tokens_to_ids("<image>"),
+                         image_seq_length=16)
+    torch.manual_seed(0)
+    LlavaForConditionalGeneration(config).save_pretrained(folder)
+    tok.save_pretrained(folder)
+    (folder / "preprocessor_config.json").write_text(json.dumps({
+        "image_processor_type": "CLIPImageProcessor", "do_resize": True, "size": {"shortest_edge": 32},
+        "do_center_crop": True, "crop_size": {"height": 32, "width": 32}, "do_normalize": True,
+        "image_mean": [0.48145466, 0.4578275, 0.40821073], "image_std": [0.26862954, 0.26130258, 0.27577711]}))
+    return folder
+
+
+def tiny_base_config(base: Path, **overrides: Any) -> Any:
+    """The --base preset on the tiny base, sized for seconds."""
+    from aerialvla.vla.config import resolve
+
+    return resolve({"base": str(base), "batch_size": 8, "micro_batch_size": 4, "epochs": 1.0, "workers": 0,
+                    "val_fraction": 0.2, **overrides}, base=True)
+
+
 def tiny_config(**overrides: Any) -> Any:
     from aerialvla.vla.config import resolve
 
@@ -85,6 +123,12 @@ def tiny_config(**overrides: Any) -> Any:
 def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The tiny curated run, built once per session; tests must not modify it (copy it first)."""
     return make_run(tmp_path_factory.mktemp("vla-run"))
+
+
+@pytest.fixture(scope="session")
+def tiny_base(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny --base checkpoint folder (`write_tiny_base`), built once per session."""
+    return write_tiny_base(tmp_path_factory.mktemp("base") / "tiny-llava")
 
 
 @pytest.fixture(scope="session")

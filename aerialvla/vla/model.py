@@ -9,7 +9,8 @@ loss, decoding and the policy run the same code on either.
   Trained: everything but the frozen backbone.
 - base: any local Llava checkpoint (for example a 7B one); LoRA on the language model's
   q, k, v, o, gate, up and down projections only (not the vision tower's), the projector trained
-  fully (saved with the adapter), the tower frozen; bf16 and gradient checkpointing on a GPU.
+  fully (saved with the adapter), the tower frozen; bf16 and gradient checkpointing on a GPU
+  (`aerialvla.vla.training.Trainer` chooses; both run on the CPU too).
 """
 
 from __future__ import annotations
@@ -114,8 +115,10 @@ def read_base_config(base: Path) -> dict[str, Any]:
     return config
 
 
-def base_model(base: Path, cfg: TrainConfig, *, device: torch.device) -> tuple[Any, PreTrainedTokenizerBase, ImagePreprocessor]:
-    """The base checkpoint with LoRA attached (peft), its own tokenizer and image preprocessing."""
+def base_model(base: Path, cfg: TrainConfig, *, device: torch.device,
+               bf16: bool = False) -> tuple[Any, PreTrainedTokenizerBase, ImagePreprocessor]:
+    """The base checkpoint with LoRA attached (peft), its own tokenizer and image preprocessing;
+    the frozen weights in bf16 when `bf16` (half the memory), the trained ones in float32."""
     from peft import LoraConfig, get_peft_model
     from transformers import AutoTokenizer
 
@@ -123,8 +126,7 @@ def base_model(base: Path, cfg: TrainConfig, *, device: torch.device) -> tuple[A
     try:
         tokenizer = AutoTokenizer.from_pretrained(base)
         preprocess = ImagePreprocessor.from_hf(json.loads((Path(base) / "preprocessor_config.json").read_text()))
-        dtype = torch.bfloat16 if device.type == "cuda" else torch.float32
-        model = LlavaForConditionalGeneration.from_pretrained(base, dtype=dtype)
+        model = LlavaForConditionalGeneration.from_pretrained(base, dtype=torch.bfloat16 if bf16 else torch.float32)
     except (OSError, ValueError, KeyError) as e:
         raise BaseModelError(f"cannot load the base checkpoint {base}: {str(e).splitlines()[0]}") from None
     lora = LoraConfig(r=cfg.lora_r, lora_alpha=cfg.lora_alpha, lora_dropout=cfg.lora_dropout,
@@ -133,9 +135,14 @@ def base_model(base: Path, cfg: TrainConfig, *, device: torch.device) -> tuple[A
     for p in model.parameters():  # trained weights stay float32 (bf16 autocast does the arithmetic)
         if p.requires_grad:
             p.data = p.data.float()
-    if device.type == "cuda":
-        model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
     return model.to(device), tokenizer, preprocess
+
+
+def enable_gradient_checkpointing(model: nn.Module) -> None:
+    """Keep only each layer's input for the backward pass and recompute the rest (activation memory
+    for compute). Non-reentrant, so frozen embeddings (inputs without grad) still backpropagate into
+    LoRA and the projector."""
+    model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
 
 
 def llava_of(model: nn.Module) -> LlavaForConditionalGeneration:

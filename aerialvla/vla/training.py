@@ -62,6 +62,7 @@ from aerialvla.vla.model import (
     base_model,
     compact_model,
     count_parameters,
+    enable_gradient_checkpointing,
     freeze_for_training,
     image_inputs,
     llava_of,
@@ -227,11 +228,18 @@ def _truncate_metrics(path: Path, step: int) -> None:
 
 
 class Trainer:
-    """Everything one run needs: data, model, examples, images; `step()` runs one optimizer step."""
+    """Everything one run needs: data, model, examples, images; `step()` runs one optimizer step.
 
-    def __init__(self, cfg: TrainConfig, index: ShardIndex, out: Path, *, progress: bool) -> None:
+    `bf16` (autocast, and the frozen base weights stored in bf16) and `checkpointing` (gradient
+    checkpointing) default to on for a GPU, off on the CPU; the tests turn them on on the CPU."""
+
+    def __init__(self, cfg: TrainConfig, index: ShardIndex, out: Path, *, progress: bool,
+                 bf16: bool | None = None, checkpointing: bool | None = None) -> None:
         self.cfg, self.index, self.out, self.progress = cfg, index, out, progress
         self.device = torch.device("cuda" if cfg.model == "base" and torch.cuda.is_available() else "cpu")
+        gpu = self.device.type == "cuda"
+        self.bf16 = gpu if bf16 is None else bf16
+        self.checkpointing = gpu if checkpointing is None else checkpointing
         self.train_rows, self.val_groups = split_rows(index.labels, cfg.val_fraction, cfg.seed)
         if not len(self.train_rows):
             raise TrainingRunError("no training rows: the runs hold no 'train' split frames outside the held-out trajectories")
@@ -245,8 +253,11 @@ class Trainer:
             freeze_for_training(model, cfg)
             self.kind = "compact"
         else:
-            model, tokenizer, preprocess = base_model(Path(cfg.base), cfg, device=self.device)  # type: ignore[arg-type]
+            model, tokenizer, preprocess = base_model(Path(cfg.base), cfg, device=self.device,  # type: ignore[arg-type]
+                                                      bf16=self.bf16)
             self.kind = "lora"
+        if self.checkpointing:
+            enable_gradient_checkpointing(model)
         self.model, self.tokenizer, self.preprocess = model, tokenizer, preprocess
         llava = llava_of(model)
         self.encoder = ExampleEncoder(tokenizer, llava.config.image_token_id, llava.config.image_seq_length)
@@ -318,7 +329,7 @@ class Trainer:
         batches = [self.batch(rows) for rows, _ in micro]
         total = float(sum(b["weights"][:, 1:].sum().item() for b in batches))
         ce_sum, tokens = 0.0, 0
-        autocast = torch.autocast("cuda", dtype=torch.bfloat16) if self.device.type == "cuda" else nullcontext()
+        autocast = torch.autocast(self.device.type, dtype=torch.bfloat16) if self.bf16 else nullcontext()
         for (rows, pixels), b in zip(micro, batches):
             with autocast:
                 loss, ce = weighted_loss(self.model, b, self.images(rows, pixels), total)
