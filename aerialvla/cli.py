@@ -509,6 +509,9 @@ def train(
                                                   "round's checkpoint. Default: the measured recipe's.")] = None,
     beta: Annotated[Optional[float], typer.Option("--beta", min=0.0, max=1.0, help="Without --run: the expert's "
                                                   "share of the steps in DAgger rounds >= 1.")] = None,
+    collective_timeout: Annotated[Optional[float], typer.Option("--collective-timeout", min=0.001, help="Under "
+                                  "torchrun: seconds a rank waits for the others at a collective before the job fails "
+                                  "(default 1800: rank 0 extracts the features while the others wait).")] = None,
     workers: WorkersOpt = 2,
     quiet: QuietOpt = False,
 ) -> None:
@@ -516,17 +519,43 @@ def train(
 
     The loss covers the action text, LAND and end-of-sequence; validation holds out whole
     trajectories. A finished run in --out is reported, not retrained; an interrupted one continues
-    with --resume and ends with the same weights as an uninterrupted one."""
+    with --resume and ends with the same weights as an uninterrupted one. Started by torchrun
+    (`aerialvla-data torchrun ... train ...`), each process is one rank of a data-parallel run
+    (docs/distributed-training.md)."""
     from aerialvla.actions import AXES
     from aerialvla.vla.config import load_config_file, resolve
+    from aerialvla.vla.distributed import (
+        LOST_PEERS_EXIT,
+        DistributedError,
+        die_with_parent,
+        report_failure,
+        world_from_env,
+    )
     from aerialvla.vla.training import train as run_training
 
+    try:
+        world = world_from_env(collective_timeout)
+    except DistributedError as e:
+        fail(str(e))
+
+    launched = world.parallel or bool(os.environ.get("TORCHELASTIC_ERROR_FILE"))  # by torchrun's agent
+
+    def error(message: str, code: int = 2) -> None:
+        if not launched:
+            fail(message)
+        report_failure(world, message)  # a rank's line goes to the launcher, which prints one for the job
+        raise typer.Exit(code)
+
+    if launched:
+        die_with_parent()
+    if world.parallel and not run:
+        error("under torchrun, give --run: make train's recipe records, curates and flies in one process")
     if model != "compact":
-        fail(f"--model must be 'compact' (give --base DIR for a LoRA run), got {model!r}")
+        error(f"--model must be 'compact' (give --base DIR for a LoRA run), got {model!r}")
     if epochs is not None and minutes is not None:
-        fail("give --epochs or --minutes, not both")
+        error("give --epochs or --minutes, not both")
     if run and (rounds is not None or beta is not None):
-        fail("--rounds and --beta choose make train's recipe; with --run, train on the runs given")
+        error("--rounds and --beta choose make train's recipe; with --run, train on the runs given")
     try:
         overrides = load_config_file(config) if config else {}
         if base is not None:
@@ -545,15 +574,19 @@ def train(
         cfg = resolve(overrides, base=bool(overrides.get("base")))
         if run:
             report = run_training(cfg, run, out, resume=resume, force=force, progress=not quiet,
-                                  log=lambda m: typer.echo(m, err=True))
+                                  log=lambda m: typer.echo(m, err=True), world=world)
         else:
             from aerialvla.vla.flywheel import Recipe
 
             recipe = Recipe(**{k: v for k, v in (("rounds", rounds), ("beta", beta)) if v is not None})
             report = _benchmark_recipe(cfg, recipe, out, resume=resume, force=force, workers=workers,
                                        progress=not quiet)
+    except DistributedError as e:  # only a parallel run has peers to lose
+        error(str(e), LOST_PEERS_EXIT)
     except _run_errors() as e:  # without --run the benchmark training set is curated first
-        fail(str(e))
+        error(str(e))
+    if not world.main:  # rank 0 reports
+        return
     if report.up_to_date:
         typer.echo(f"{out} already holds this finished run ({report.steps} steps): checkpoint {out / 'checkpoint'} "
                    "(--force retrains)", err=True)
@@ -567,6 +600,24 @@ def train(
         typer.echo(f"{name}: " + ", ".join(f"{k} exact {a[k]['exact']:.3f} (majority {a[k]['majority_exact']:.3f})" for k in AXES)
                    + f"; LAND P/R {_opt(group['land']['precision'])}/{_opt(group['land']['recall'])}; mirrored hint flips "
                    f"{_opt(h['mirror_flips'])} of {h['frames']} expert-turning lateral frames")
+
+
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+def torchrun(ctx: typer.Context) -> None:
+    """Train on several processes or machines: `aerialvla-data torchrun [TORCHRUN OPTIONS] train [TRAIN OPTIONS]`.
+
+    torchrun's own options (--nproc-per-node N, --nnodes, --node-rank, --rdzv-backend, --rdzv-endpoint,
+    --rdzv-id, ...) and launcher; each rank runs `aerialvla-data train` with the options after `train`.
+    Rank 0 writes OUT; a resume needs the same number of processes. A failed rank stops the job with
+    one line naming it (exit 2 when it stopped on bad input, 1 otherwise). See
+    docs/distributed-training.md."""
+    from aerialvla.vla.launch import LaunchError, launch
+
+    try:
+        launch(ctx.args)
+    except LaunchError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(e.code) from None
 
 
 @app.command()

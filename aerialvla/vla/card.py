@@ -85,6 +85,9 @@ def render(record: Mapping[str, Any], meta: Mapping[str, Any], metrics: list[dic
     last = [m for m in metrics if "loss" in m][-1:] or [{}]
     what = f"compact Llava ({cfg['tower']} tower)" if meta["kind"] == "compact" else f"LoRA fine-tune of {meta['base']}"
     epochs = meta["steps"] / record["steps_per_epoch"]
+    ranks = meta.get("processes", 1)  # data parallel: each process takes its share of every batch
+    split = (f"{ranks} processes x {cfg['batch_size'] // cfg['micro_batch_size'] // ranks} x {cfg['micro_batch_size']}"
+             if ranks > 1 else f"{cfg['batch_size'] // cfg['micro_batch_size']} x {cfg['micro_batch_size']}")
     lines = [
         "# Training card", "",
         f"A {what} trained by aerialvla-data {meta['toolkit']} on the curated shards below, action preset `{meta['preset']}`. "
@@ -93,7 +96,7 @@ def render(record: Mapping[str, Any], meta: Mapping[str, Any], metrics: list[dic
         _table(["", ""], [
             ("parameters", f"{p['trainable']:,} trained of {p['total']:,}"),
             ("steps", f"{meta['steps']} ({epochs:.2f} epochs of {record['steps_per_epoch']} steps, "
-                      f"batch {cfg['batch_size']} = {cfg['batch_size'] // cfg['micro_batch_size']} x {cfg['micro_batch_size']})"),
+                      f"batch {cfg['batch_size']} = {split})"),
             ("optimiser", f"AdamW lr {cfg['lr']}, weight decay {cfg['weight_decay']}, warm-up {cfg['warmup']:.0%} then cosine, "
                           f"gradient clip {cfg['grad_clip']}, seed {cfg['seed']}"),
             ("oversampling", f"turning frames x{cfg['repeat_turn']}, LAND frames x{cfg['repeat_land']}, "

@@ -10,6 +10,9 @@
   repeated per the oversampling rule, through a seeded shuffle buffer. The plan is computed from
   the labels alone, before any image is read, so it does not depend on the worker count, and a
   resumed run recomputes the very same plan.
+- `rank_rows`: under data-parallel training each optimizer step's batch of the plan is cut into
+  one contiguous part per rank, so the ranks' parts are disjoint and together are exactly the
+  batch one process would see.
 - `ImageBatches` + `image_loader`: worker processes read the plan's rows by Parquet row group
   (kept in a small cache), decode the mosaic JPEG with the curation's decoder and apply the
   vision processor's resize and normalisation; batches come back in plan order.
@@ -218,6 +221,14 @@ def epoch_plan(labels: pl.DataFrame, rows: np.ndarray, counts: np.ndarray, *, se
     rest = np.asarray(held, dtype=np.int64)
     out[k:] = rest[rng.permutation(len(rest))]
     return out
+
+
+def rank_rows(plan: np.ndarray, batch_size: int, rank: int, ranks: int) -> np.ndarray:
+    """Rank `rank`'s rows of `plan` (whole batches of `batch_size`) when `ranks` processes share each
+    optimizer step: of every batch, the `rank`-th of `ranks` equal contiguous parts, in plan order."""
+    if batch_size % ranks or len(plan) % batch_size:
+        raise ValueError(f"a plan of {len(plan)} rows in batches of {batch_size} cannot be split over {ranks} ranks")
+    return plan.reshape(-1, ranks, batch_size // ranks)[:, rank].reshape(-1)
 
 
 # ------------------------------------------------------------------ images

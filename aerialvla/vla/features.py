@@ -26,6 +26,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from aerialvla.errors import AerialVLAError
 from aerialvla.vla.data import (
     ImageBatches,
     ImagePreprocessor,
@@ -39,6 +40,10 @@ from pipeline.hashing import stable_hash
 
 CHUNK = 1024
 BATCH = 32  # CHUNK is a multiple: a chunk is whole batches
+
+
+class FeatureCacheError(AerialVLAError, ValueError):
+    """Features that should be in the cache are not (a rank reading what rank 0 computed)."""
 
 
 def tower_hash(tower: EfficientNetLiteTower) -> str:
@@ -80,12 +85,13 @@ def _save_npy(path: Path, array: np.ndarray) -> None:
 
 
 def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess: ImagePreprocessor, folder: Path, *,
-                    workers: int, progress: bool) -> torch.Tensor:
+                    workers: int, progress: bool, compute: bool = True) -> torch.Tensor:
     """(rows, tokens, channels) float16 features of every row of `index`, by row id.
 
     Cached per curated run, in `folder/<key>/` with key = sha256 of what the features depend on
     (tower, preprocessing, the run's manifest), so trainings on the same runs (other seeds, other
-    recipes, a DAgger round added) share them."""
+    recipes, a DAgger round added) share them. Without `compute` the cache is only read, and a
+    missing part is a FeatureCacheError."""
     n = index.labels.height
     features: torch.Tensor | None = None
     for run in index.runs:
@@ -93,7 +99,7 @@ def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess:
         meta = {"tower": tower_hash(tower), "preprocess": preprocess.to_hf(), "run": index.manifests[run],
                 "rows": hi - lo, "chunk": CHUNK}
         part = _run_features(tower, index, preprocess, Path(folder) / stable_hash(meta)[:24], meta, lo, hi,
-                             workers=workers, progress=progress)
+                             workers=workers, progress=progress, compute=compute)
         if features is None:
             features = torch.empty((n, *part.shape[1:]), dtype=torch.float16)  # one copy in memory
         features[lo:hi] = part
@@ -102,13 +108,17 @@ def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess:
 
 
 def _run_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess: ImagePreprocessor, folder: Path,
-                  meta: dict, lo: int, hi: int, *, workers: int, progress: bool) -> torch.Tensor:
+                  meta: dict, lo: int, hi: int, *, workers: int, progress: bool, compute: bool) -> torch.Tensor:
     n = hi - lo
     meta_path = folder / "meta.json"
-    if not meta_path.is_file() or json.loads(meta_path.read_text()) != meta:
+    chunks = [(c, folder / f"chunk-{c:05d}.npy") for c in range((n + CHUNK - 1) // CHUNK)]
+    if not compute:
+        if not meta_path.is_file() or json.loads(meta_path.read_text()) != meta or not all(p.is_file() for _, p in chunks):
+            raise FeatureCacheError(f"the features rank 0 cached in {folder} are not all there: every rank must see "
+                                    "the same OUT (and feature_cache) folder, on one filesystem")
+    elif not meta_path.is_file() or json.loads(meta_path.read_text()) != meta:
         shutil.rmtree(folder, ignore_errors=True)
         write_json_atomic(meta_path, meta)
-    chunks = [(c, folder / f"chunk-{c:05d}.npy") for c in range((n + CHUNK - 1) // CHUNK)]
     todo = [(c, p) for c, p in chunks if not p.is_file()]
     if todo:
         rows = lo + np.concatenate([np.arange(c * CHUNK, min(n, (c + 1) * CHUNK)) for c, _ in todo])

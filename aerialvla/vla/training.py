@@ -15,7 +15,12 @@ An output folder holds one training run:
 Exact resume: everything a step depends on is a function of (config, data, step): the epoch plan
 is recomputed from the seed, the weights, optimizer moments, schedule and RNG come back from the
 state. A run killed at any point (SIGKILL included) and resumed ends with the same weights as an
-uninterrupted one (same machine, same thread count).
+uninterrupted one (same machine, same thread count, same number of processes).
+
+Data parallel (`aerialvla.vla.distributed`, launched by torchrun): each rank trains on its part of
+every optimizer step's batch (`data.rank_rows`), the gradients are summed across the ranks, and
+rank 0 alone writes OUT (it decides the run record, then shares it). The number of processes is
+recorded (`processes` in run.json, absent for one) and a resume must use the same number.
 """
 
 from __future__ import annotations
@@ -53,10 +58,12 @@ from aerialvla.vla.data import (
     epoch_plan,
     image_loader,
     open_runs,
+    rank_rows,
     repeats,
     split_rows,
 )
 from aerialvla.vla.decoding import ActionGrammar, decode_actions
+from aerialvla.vla.distributed import Peers, World, joined, rank_seed
 from aerialvla.vla.features import cached_features
 from aerialvla.vla.model import (
     base_model,
@@ -104,9 +111,10 @@ def _identity(cfg: TrainConfig, index: ShardIndex) -> dict[str, Any]:
     return {"config": cfg.identity(), "dataset": index.dataset_hash}
 
 
-def _claim(out: Path, identity: dict[str, Any], *, resume: bool, force: bool) -> dict[str, Any] | None:
+def _claim(out: Path, identity: dict[str, Any], *, resume: bool, force: bool,
+           processes: int = 1) -> dict[str, Any] | None:
     """The run record already in `out` to continue (None: start fresh). Refuses, unless `force`,
-    an out folder holding anything but this run."""
+    an out folder holding anything but this run, or an unfinished run of another process count."""
     record_path = out / RUN_FILE
     if out.exists() and not out.is_dir():
         raise TrainingRunError(f"--out {out} is a file, not a folder")
@@ -130,6 +138,11 @@ def _claim(out: Path, identity: dict[str, Any], *, resume: bool, force: bool) ->
     if not resume:
         raise TrainingRunError(f"{out} holds an unfinished run of this config; pass --resume to continue it "
                                "or --force to start over")
+    if record.get("processes", 1) != processes:
+        had = record.get("processes", 1)
+        raise TrainingRunError(f"--resume: the run in {out} trains on {had} process{'es' * (had != 1)}, this launch has "
+                               f"{processes}: resume it with {had} (each rank's part of a batch and the order of the "
+                               "gradient sums follow the count), or --force to start over")
     return record
 
 
@@ -156,18 +169,30 @@ def _trainable(model: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {n: p.detach().contiguous() for n, p in model.named_parameters() if p.requires_grad}
 
 
+def rank_rng(device: torch.device) -> dict[str, torch.Tensor]:
+    """This rank's random state: torch's, and its own GPU's when it trains on one."""
+    rng = {"torch": torch.get_rng_state()}
+    if device.type == "cuda":
+        rng["cuda"] = torch.cuda.get_rng_state(device)
+    return rng
+
+
 def save_state(out: Path, step: int, model: torch.nn.Module, optimizer: torch.optim.Optimizer,
-               scheduler: Any, extra: dict[str, Any]) -> None:
+               scheduler: Any, extra: dict[str, Any], ranks_rng: list[dict[str, torch.Tensor]] | None = None) -> None:
     """The resumable state after `step` optimizer steps: a new folder, then the pointer, then the
-    old folder goes (a kill at any moment leaves the pointer on a complete state)."""
+    old folder goes (a kill at any moment leaves the pointer on a complete state). `ranks_rng`:
+    every rank's random state (`rank_rng`) of a parallel run, in rank order."""
     folder = out / f"state-{step:07d}"
     tmp = out / f".state-{step:07d}.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     save_file(_trainable(model), str(tmp / "trainable.safetensors"))
-    rng = {"torch": torch.get_rng_state()}
-    if torch.cuda.is_available():
-        rng["cuda"] = torch.cuda.get_rng_state_all()
+    if ranks_rng is not None:
+        rng: dict[str, Any] = {"ranks": ranks_rng}
+    else:
+        rng = {"torch": torch.get_rng_state()}
+        if torch.cuda.is_available():
+            rng["cuda"] = torch.cuda.get_rng_state_all()
     torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "rng": rng}, tmp / "optim.pt")
     write_json_atomic(tmp / "progress.json", {"step": step, **extra})
     shutil.rmtree(folder, ignore_errors=True)
@@ -178,11 +203,12 @@ def save_state(out: Path, step: int, model: torch.nn.Module, optimizer: torch.op
             shutil.rmtree(old, ignore_errors=True)
 
 
-def load_state(out: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, scheduler: Any) -> dict[str, Any] | None:
-    """The state OUT/state.json points to, loaded into the model, optimizer and schedule (None: no
-    state yet). The pointer may only name a state folder of OUT, and optim.pt is read with the
-    safe unpickler (tensors and plain values), so a crafted state cannot run code or read
-    another folder; a damaged one is a TrainingRunError."""
+def load_state(out: Path, model: torch.nn.Module, optimizer: torch.optim.Optimizer, scheduler: Any,
+               world: World = World(), device: torch.device = torch.device("cpu")) -> dict[str, Any] | None:
+    """The state OUT/state.json points to, loaded into the model, optimizer and schedule, with the
+    random state of `world`'s rank (None: no state yet). The pointer may only name a state folder
+    of OUT, and optim.pt is read with the safe unpickler (tensors and plain values), so a crafted
+    state cannot run code or read another folder; a damaged one is a TrainingRunError."""
     pointer = out / STATE_POINTER
     if not pointer.is_file():
         return None
@@ -203,9 +229,18 @@ def load_state(out: Path, model: torch.nn.Module, optimizer: torch.optim.Optimiz
                 params[key].copy_(value)
         optimizer.load_state_dict(saved["optimizer"])
         scheduler.load_state_dict(saved["scheduler"])
-        torch.set_rng_state(saved["rng"]["torch"])
-        if "cuda" in saved["rng"] and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(saved["rng"]["cuda"])
+        rng = saved["rng"]
+        if world.parallel:
+            if len(rng.get("ranks", ())) != world.size:
+                raise ValueError(f"it holds the random state of {len(rng.get('ranks', ())) or 1} rank(s), not {world.size}")
+            mine = rng["ranks"][world.rank]
+            torch.set_rng_state(mine["torch"])
+            if "cuda" in mine and device.type == "cuda":
+                torch.cuda.set_rng_state(mine["cuda"], device)
+        else:
+            torch.set_rng_state(rng["torch"])
+            if "cuda" in rng and torch.cuda.is_available():
+                torch.cuda.set_rng_state_all(rng["cuda"])
         progress = json.loads((folder / "progress.json").read_text())
         return {"step": int(progress["step"]), "ce": float(progress["ce"]), "tokens": int(progress["tokens"])}
     except pickle.UnpicklingError:
@@ -227,19 +262,33 @@ def _truncate_metrics(path: Path, step: int) -> None:
 # ------------------------------------------------------------------ the loop
 
 
+def training_device(cfg: TrainConfig, world: World) -> torch.device:
+    """A LoRA run trains on this rank's GPU when there is one; the compact model on the CPU."""
+    return torch.device("cuda", world.local_rank) if cfg.model == "base" and torch.cuda.is_available() else torch.device("cpu")
+
+
 class Trainer:
-    """Everything one run needs: data, model, examples, images; `step()` runs one optimizer step.
+    """Everything one run (one rank of a parallel run) needs: data, model, examples, images;
+    `step()` runs one optimizer step.
 
     `bf16` (autocast, and the frozen base weights stored in bf16) and `checkpointing` (gradient
     checkpointing) default to on for a GPU, off on the CPU; the tests turn them on on the CPU."""
 
-    def __init__(self, cfg: TrainConfig, index: ShardIndex, out: Path, *, progress: bool,
+    def __init__(self, cfg: TrainConfig, index: ShardIndex, out: Path, *, progress: bool, peers: Peers | None = None,
                  bf16: bool | None = None, checkpointing: bool | None = None) -> None:
         self.cfg, self.index, self.out, self.progress = cfg, index, out, progress
-        self.device = torch.device("cuda" if cfg.model == "base" and torch.cuda.is_available() else "cpu")
+        self.peers = peers or Peers(World(), training_device(cfg, World()))
+        self.world, self.device = self.peers.world, self.peers.device
         gpu = self.device.type == "cuda"
         self.bf16 = gpu if bf16 is None else bf16
         self.checkpointing = gpu if checkpointing is None else checkpointing
+        n = self.world.size
+        if cfg.batch_size % (cfg.micro_batch_size * n):
+            raise TrainingRunError(f"batch_size {cfg.batch_size} cannot be split over {n} processes in micro-batches of "
+                                   f"{cfg.micro_batch_size}: set micro_batch_size to a divisor of {cfg.batch_size // n}"
+                                   if cfg.batch_size % n == 0 else
+                                   f"batch_size {cfg.batch_size} cannot be split over {n} processes: make it a multiple of {n}")
+        self.accumulation = cfg.accumulation // n  # micro-batches per rank and optimizer step
         self.train_rows, self.val_groups = split_rows(index.labels, cfg.val_fraction, cfg.seed)
         if not len(self.train_rows):
             raise TrainingRunError("no training rows: the runs hold no 'train' split frames outside the held-out trajectories")
@@ -283,10 +332,17 @@ class Trainer:
         return e
 
     def prepare_features(self) -> None:
+        """The cached features; in a parallel run rank 0 computes the missing ones, the others then read them."""
         if self.cfg.cached_features:
             folder = Path(self.cfg.feature_cache) if self.cfg.feature_cache else self.out / "features"
-            self.features = cached_features(self.model.model.vision_tower, self.index, self.preprocess,
-                                            folder, workers=self.cfg.workers, progress=self.progress)
+
+            def read(compute: bool) -> torch.Tensor:
+                return cached_features(self.model.model.vision_tower, self.index, self.preprocess, folder,
+                                       workers=self.cfg.workers, progress=self.progress, compute=compute)
+
+            features = read(True) if self.world.main else None
+            self.peers.barrier("waiting for rank 0's feature extraction")
+            self.features = read(False) if features is None else features
 
     def images(self, rows: np.ndarray, pixel_values: torch.Tensor | None = None) -> dict[str, Any]:
         if self.features is not None:
@@ -299,9 +355,11 @@ class Trainer:
         return image_inputs(self.model, pixel_values=pixel_values.to(self.device, tower_dtype(self.model)))
 
     def plan(self, epoch: int) -> np.ndarray:
+        """This rank's rows of `epoch`, in order (every row of the epoch with one process)."""
         p = epoch_plan(self.index.labels, self.train_rows, self.counts, seed=self.cfg.seed, epoch=epoch,
                        buffer=self.cfg.shuffle_buffer)
-        return p[: self.steps_per_epoch * self.cfg.batch_size]
+        p = p[: self.steps_per_epoch * self.cfg.batch_size]
+        return rank_rows(p, self.cfg.batch_size, self.world.rank, self.world.size) if self.world.parallel else p
 
     def batch(self, rows: np.ndarray) -> dict[str, torch.Tensor]:
         weights = np.where(self.is_turn[rows], self.cfg.turn_dpsi_weight, 1.0)
@@ -312,7 +370,7 @@ class Trainer:
         """(rows, pixel values or None) micro-batches of `epoch` from optimizer step `start_step` on."""
         plan = self.plan(epoch)
         mb = self.cfg.micro_batch_size
-        first = start_step * self.cfg.accumulation
+        first = start_step * self.accumulation
         if self.features is not None:
             for i in range(first, len(plan) // mb):
                 yield plan[i * mb:(i + 1) * mb], None
@@ -325,9 +383,12 @@ class Trainer:
 
     def step(self, optimizer: torch.optim.Optimizer, scheduler: Any,
              micro: list[tuple[np.ndarray, torch.Tensor | None]]) -> tuple[float, int]:
-        """One optimizer step over the micro-batches: (summed label-token cross-entropy, label tokens)."""
+        """One optimizer step over this rank's micro-batches: (summed label-token cross-entropy, label
+        tokens), of the whole batch (every rank's part) in a parallel run."""
         batches = [self.batch(rows) for rows, _ in micro]
         total = float(sum(b["weights"][:, 1:].sum().item() for b in batches))
+        if self.peers.parallel:  # every rank divides by the whole batch's weight, so the sum is the gradient
+            total = self.peers.sum([total])[0]
         ce_sum, tokens = 0.0, 0
         autocast = torch.autocast(self.device.type, dtype=torch.bfloat16) if self.bf16 else nullcontext()
         for (rows, pixels), b in zip(micro, batches):
@@ -336,7 +397,12 @@ class Trainer:
             loss.backward()
             ce_sum += float(ce)
             tokens += int((b["targets"][:, 1:] != -100).sum())
-        torch.nn.utils.clip_grad_norm_([p for p in self.model.parameters() if p.requires_grad], self.cfg.grad_clip)
+        trained = [p for p in self.model.parameters() if p.requires_grad]
+        if self.peers.parallel:
+            self.peers.sum_gradients(trained)
+            ce_sum, summed_tokens = self.peers.sum([ce_sum, tokens])
+            tokens = int(summed_tokens)
+        torch.nn.utils.clip_grad_norm_(trained, self.cfg.grad_clip)
         optimizer.step()
         scheduler.step()
         optimizer.zero_grad(set_to_none=True)
@@ -344,18 +410,24 @@ class Trainer:
 
     @torch.no_grad()
     def val_loss(self, rows: np.ndarray) -> float | None:
-        """Mean label-token cross-entropy (teacher forced) over `rows`."""
+        """Mean label-token cross-entropy (teacher forced) over `rows`; in a parallel run each rank
+        takes every n-th chunk of VAL_BATCH rows (the chunks one process would form)."""
         if not len(rows):
             return None
         self.model.eval()
         ce_sum, tokens = 0.0, 0
-        for i in range(0, len(rows), VAL_BATCH):
+        for k, i in enumerate(range(0, len(rows), VAL_BATCH)):
+            if k % self.world.size != self.world.rank:
+                continue
             chunk = rows[i:i + VAL_BATCH]
             b = self.batch(chunk)
             _, ce = weighted_loss(self.model, b, self.images(chunk), 1.0)
             ce_sum += float(ce)
             tokens += int((b["targets"][:, 1:] != -100).sum())
         self.model.train()
+        if self.peers.parallel:
+            ce_sum, summed_tokens = self.peers.sum([ce_sum, tokens])
+            tokens = int(summed_tokens)
         return ce_sum / max(tokens, 1)
 
 
@@ -379,7 +451,7 @@ def _time_steps(trainer: Trainer) -> float:
     opt = _optimizer(trainer.model, trainer.cfg)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 1.0)
     it = trainer.micro_batches(0, 0)
-    acc = trainer.cfg.accumulation
+    acc = trainer.accumulation
     trainer.step(opt, sched, [next(it) for _ in range(acc)])  # warm-up, not timed
     t0 = time.perf_counter()
     for _ in range(TIMING_STEPS):
@@ -394,49 +466,66 @@ def _time_steps(trainer: Trainer) -> float:
 
 
 def train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool = False, force: bool = False,
-          progress: bool = True, log: Callable[[str], None] | None = None) -> TrainReport:
+          progress: bool = True, log: Callable[[str], None] | None = None, world: World = World()) -> TrainReport:
     """Train `cfg` on the curated `runs` into `out` (see the module docstring), on `cfg.threads`
-    CPU threads (the caller's setting is restored afterwards)."""
-    with torch_threads(cfg.threads):
-        return _train(cfg, runs, out, resume=resume, force=force, progress=progress, log=log)
+    CPU threads (the caller's setting is restored afterwards); as rank `world.rank` of
+    `world.size` when parallel (rank 0 alone writes, logs and shows progress)."""
+    with torch_threads(cfg.threads), joined(world, training_device(cfg, world)) as peers:
+        return _train(cfg, runs, out, resume=resume, force=force, progress=progress and world.main,
+                      log=log if world.main else None, peers=peers)
 
 
 def _train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool, force: bool, progress: bool,
-           log: Callable[[str], None] | None) -> TrainReport:
+           log: Callable[[str], None] | None, peers: Peers) -> TrainReport:
     say = log or (lambda msg: None)
+    world = peers.world
     t_start = time.monotonic()
     out = Path(out)
     index = open_runs(runs)
     if cfg.model == "base":
         read_base_config(Path(cfg.base))  # type: ignore[arg-type]  # before anything is written
     identity = _identity(cfg, index)
-    record = _claim(out, identity, resume=resume, force=force)
+    record = peers.decide(lambda: _claim(out, identity, resume=resume, force=force, processes=world.size))
     if record is not None and record.get("complete"):
         return TrainReport(out, up_to_date=True, steps=record["total_steps"], validation=record.get("validation", {}))
-    out.mkdir(parents=True, exist_ok=True)
-    remove_stale_temps(out)
+    if world.main:
+        out.mkdir(parents=True, exist_ok=True)
+        remove_stale_temps(out)
     torch.manual_seed(cfg.seed)
-    trainer = Trainer(cfg, index, out, progress=progress)
+    trainer = Trainer(cfg, index, out, progress=progress, peers=peers)
     params = count_parameters(trainer.model)
     say(f"model {trainer.kind}: {params['trainable']:,} trainable of {params['total']:,} parameters; "
         f"{len(trainer.train_rows)} training frames ({trainer.samples_per_epoch} samples per epoch with oversampling), "
-        f"validation: " + ", ".join(f"{k} {len(v)}" for k, v in trainer.val_groups.items()))
+        f"validation: " + ", ".join(f"{k} {len(v)}" for k, v in trainer.val_groups.items())
+        + (f"; {world.size} processes, {cfg.batch_size // world.size} samples each per step" if world.parallel else ""))
     trainer.prepare_features()
     if record is None:
-        steps = total_steps(cfg, trainer.steps_per_epoch, _time_steps(trainer) if cfg.minutes is not None else None)
-        record = {"identity": identity, "config": cfg.to_dict(), "runs": index.manifests, "preset": index.preset,
-                  "total_steps": steps, "steps_per_epoch": trainer.steps_per_epoch, "complete": False,
-                  "toolkit": __version__}
-        write_json_atomic(out / RUN_FILE, record)
+        per_step = _time_steps(trainer) if cfg.minutes is not None else None  # every rank: the steps are collective
+
+        def fresh_record() -> dict[str, Any]:  # rank 0's timing decides the step count
+            r = {"identity": identity, "config": cfg.to_dict(), "runs": index.manifests, "preset": index.preset,
+                 "total_steps": total_steps(cfg, trainer.steps_per_epoch, per_step),
+                 "steps_per_epoch": trainer.steps_per_epoch, "complete": False, "toolkit": __version__}
+            if world.parallel:
+                r["processes"] = world.size
+            write_json_atomic(out / RUN_FILE, r)
+            return r
+
+        record = peers.decide(fresh_record)
     steps = int(record["total_steps"])
     model = trainer.model
     model.train()
     optimizer = _optimizer(model, cfg)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, steps, cfg.warmup))
-    progress_state = load_state(out, model, optimizer, scheduler) or {"step": 0, "ce": 0.0, "tokens": 0}
+    if world.rank:  # the ranks built the same model; from here each draws its own dropout masks
+        torch.manual_seed(rank_seed(cfg.seed, world.rank))
+    progress_state = load_state(out, model, optimizer, scheduler, world, trainer.device) or {"step": 0, "ce": 0.0, "tokens": 0}
+    trained = [p for p in model.parameters() if p.requires_grad]
+    peers.broadcast_parameters(trained)
     start = int(progress_state["step"])
     metrics = out / "metrics.jsonl"
-    _truncate_metrics(metrics, start)
+    if world.main:
+        _truncate_metrics(metrics, start)
     if start:
         say(f"resuming at step {start} of {steps}")
     bar = tqdm(total=steps, initial=start, desc="train", unit="step", disable=not progress, file=sys.stderr)
@@ -449,7 +538,7 @@ def _train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool, force
         epoch = step // spe
         it = trainer.micro_batches(epoch, step % spe)
         while step < steps and step // spe == epoch:
-            micro = [next(it) for _ in range(cfg.accumulation)]
+            micro = [next(it) for _ in range(trainer.accumulation)]
             ce, tok = trainer.step(optimizer, scheduler, micro)
             step += 1
             ce_acc, tok_acc = ce_acc + ce, tok_acc + tok
@@ -459,25 +548,34 @@ def _train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool, force
             if step % cfg.log_every == 0 or step == steps:
                 now = time.perf_counter()
                 rate = samples_log / max(now - t_log, 1e-9)
-                _log(metrics, {"step": step, "epoch": step / spe, "samples": step * cfg.batch_size,
-                               "loss": ce_acc / max(tok_acc, 1), "lr": scheduler.get_last_lr()[0],
-                               "samples_per_s": rate})
+                if world.main:
+                    _log(metrics, {"step": step, "epoch": step / spe, "samples": step * cfg.batch_size,
+                                   "loss": ce_acc / max(tok_acc, 1), "lr": scheduler.get_last_lr()[0],
+                                   "samples_per_s": rate})
                 bar.set_postfix(loss=f"{ce_acc / max(tok_acc, 1):.3f}", rate=f"{rate:.0f}/s")
                 ce_acc, tok_acc, t_log, samples_log = 0.0, 0, now, 0
             if step % spe == 0 or step == steps:
                 vl = {k: trainer.val_loss(v) for k, v in trainer.val_groups.items()}
-                _log(metrics, {"step": step, "epoch": step / spe, "val_loss": vl})
+                if world.main:
+                    _log(metrics, {"step": step, "epoch": step / spe, "val_loss": vl})
             if step % cfg.checkpoint_every == 0 or step == steps:
-                save_state(out, step, model, optimizer, scheduler, {"ce": ce_acc, "tokens": tok_acc})
+                ranks_rng = peers.gather(rank_rng(trainer.device)) if world.parallel else None
+                if world.main:
+                    save_state(out, step, model, optimizer, scheduler, {"ce": ce_acc, "tokens": tok_acc}, ranks_rng)
     bar.close()
     loop_s = time.perf_counter() - t_loop
     rate = samples_loop / loop_s if samples_loop else None
+    if not world.main:  # validation, the checkpoint and the card are rank 0's
+        return TrainReport(out, up_to_date=False, steps=steps, resumed_from=start, samples_per_s=rate,
+                           wall_s=time.monotonic() - t_start)
     validation = final_validation(trainer)
     _log(metrics, {"step": steps, "validation": validation})
     meta = {"kind": trainer.kind, "preset": index.preset, "base": cfg.base, "runs": index.manifests,
             "dataset_hash": index.dataset_hash, "training_config": cfg.to_dict(), "steps": steps,
             "parameters": params, "validation": validation, "toolkit": __version__,
             "frames": {"train": int(len(trainer.train_rows)), **{k: int(len(v)) for k, v in trainer.val_groups.items()}}}
+    if world.parallel:
+        meta["processes"] = world.size
     model.eval()
     save_checkpoint(out / "checkpoint", model, trainer.tokenizer, trainer.preprocess, meta)
     record.update(complete=True, validation=validation, samples_per_s=rate)
