@@ -113,6 +113,23 @@ def test_a_batch_that_does_not_split_over_the_ranks_is_refused_before_any_work(t
         Trainer(tiny_config(), index, tmp_path, progress=False, peers=Peers(World(rank=0, size=3), torch.device("cpu")))
 
 
+def test_a_rank_reads_the_features_rank_0_cached_and_never_computes_them(tiny_run, trained, tmp_path):
+    from aerialvla.vla.features import FeatureCacheError, cached_features
+    from aerialvla.vla.model import compact_model
+    from aerialvla.vla.tokenizer import build_tokenizer
+
+    index = open_runs([tiny_run])
+    model, pre = compact_model(tiny_config(), build_tokenizer(["x"]))
+    tower = model.model.vision_tower
+    cache = trained / "features"
+    before = sorted((p, p.stat().st_mtime_ns) for p in cache.rglob("*"))
+    read = cached_features(tower, index, pre, cache, workers=0, progress=False, compute=False)
+    assert read.shape[0] == index.labels.height and sorted((p, p.stat().st_mtime_ns) for p in cache.rglob("*")) == before
+    with pytest.raises(FeatureCacheError, match="are not all there: every rank must see the same OUT"):
+        cached_features(tower, index, pre, tmp_path / "elsewhere", workers=0, progress=False, compute=False)
+    assert not (tmp_path / "elsewhere").exists()
+
+
 # Same global batch (8), the same optimizer steps. compact: micro-batches of 2, so one process adds
 # four micro-batch gradients in turn and each rank two, the ranks' sums then summed: another order
 # of float additions. lora: micro-batches of 4, one per rank, the same additions as one process.
