@@ -24,8 +24,9 @@ curate: $(STAMP)
 	$(BIN)/aerialvla-data curate
 
 # Records the benchmark's training set once (data/benchmark/train/), curates it
-# (runs/benchmark-train/), trains the compact model into runs/train/ (checkpoint in
-# runs/train/checkpoint/); an interrupted run resumes, a finished one is reported.
+# (runs/benchmark-train/), lets the expert fly and label the same episodes (DAgger round 0:
+# data/dagger/round0/ -> runs/dagger-round0/), trains the compact model on both into runs/train/
+# (checkpoint in runs/train/checkpoint/); an interrupted run resumes, a finished one is reported.
 train: $(STAMP)
 	$(BIN)/aerialvla-data train --resume
 

@@ -4,8 +4,8 @@ split and terminations, from an evaluation folder that flew its checkpoint) and 
 expert's labels at the states it flew, terminations). Writes OUT (markdown) and OUT's plot of SR
 against training frames; asserts nothing.
 
-    .venv/bin/python scripts/flywheel_report.py --eval runs/eval --train runs/train-round0 \\
-        --train runs/train --round data/dagger/round0 --round data/dagger/round1 --out runs/flywheel.md
+    .venv/bin/python scripts/flywheel_report.py --train runs/train-round0=runs/eval-round0 \\
+        --train runs/train=runs/eval --round data/dagger/round0 --round data/dagger/round1 --out runs/flywheel.md
 """
 
 from __future__ import annotations
@@ -22,22 +22,28 @@ SPLITS = ("test_seen", "test_unseen_object", "test_unseen_map")
 AXES = ("dx", "dz", "dpsi")
 
 
-def _policy_folder(eval_dir: Path, train_dir: Path) -> Path:
-    """The evaluation's folder of a training's checkpoint (named `checkpoint:<training folder>`)."""
-    return eval_dir / f"checkpoint:{train_dir.name}"
+def _metrics(eval_dir: Path, train_dir: Path) -> tuple[dict | None, str | None]:
+    """(metrics, decoding rule) of the policy folder in `eval_dir` that flew `train_dir`'s checkpoint."""
+    for doc_path in sorted(eval_dir.glob("*/eval.json")):
+        policy = json.loads(doc_path.read_text())["config"]["policy"]
+        if Path(str(policy.get("checkpoint", ""))).resolve() == (train_dir / "checkpoint").resolve():
+            return json.loads((doc_path.parent / "metrics.json").read_text()), policy.get("decode")
+    return None, None
 
 
-def training_rows(eval_dir: Path, trains: list[Path]) -> list[dict]:
+def training_rows(pairs: list[tuple[Path, Path]]) -> list[dict]:
     rows = []
-    for t in trains:
+    for t, eval_dir in pairs:
         meta = json.loads((t / "checkpoint" / "aerialvla.json").read_text())
-        folder = _policy_folder(eval_dir, t)
-        m = json.loads((folder / "metrics.json").read_text()) if (folder / "metrics.json").is_file() else None
-        rows.append({"training": str(t), "runs": list(meta.get("runs", {})), "train_frames": meta["frames"]["train"],
-                     "steps": meta.get("steps"), "decode": (meta.get("training_config") or {}).get("decode"),
+        m, decode = _metrics(eval_dir, t)
+        cfg = meta.get("training_config") or {}
+        rows.append({"training": str(t), "eval": str(eval_dir), "runs": list(meta.get("runs", {})),
+                     "weights": cfg.get("run_weights") or [1.0] * len(meta.get("runs", {})),
+                     "train_frames": meta["frames"]["train"], "steps": meta.get("steps"),
+                     "decode": decode or cfg.get("decode"),
                      "sr": m and m["overall"]["full"]["sr"], "spl": m and m["overall"]["full"]["spl"],
                      "splits": m and {s: m["splits"][s]["full"]["sr"] for s in SPLITS if s in m["splits"]},
-                     "terminations": m and m["terminations"]})
+                     "terminations": m and m.get("terminations")})
     return rows
 
 
@@ -69,7 +75,8 @@ def render(trains: list[dict], rounds: list[dict]) -> str:
         sr = "-" if t["sr"] is None else f"{t['sr']:.2f}"
         spl = "-" if t["spl"] is None else f"{t['spl']:.2f}"
         splits = " | ".join("-" if not t["splits"] or s not in t["splits"] else f"{t['splits'][s]:.2f}" for s in SPLITS)
-        out.append(f"| `{t['training']}` | {', '.join(f'`{r}`' for r in t['runs'])} | {t['train_frames']} | {t['steps']} "
+        runs = ", ".join(f"`{r}` x{w:g}" for r, w in zip(t["runs"], t["weights"]))
+        out.append(f"| `{t['training']}` | {runs} | {t['train_frames']} | {t['steps']} "
                    f"| {t['decode']} | {sr} | {spl} | {splits} | {t['terminations'] or '-'} |")
     out += ["", "## DAgger rounds", "",
             "On-policy agreement: at the states the policy flew, its bins against the expert's label for the same "
@@ -107,12 +114,13 @@ def plot(trains: list[dict], path: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--eval", type=Path, required=True, help="an evaluation folder that flew the checkpoints")
-    ap.add_argument("--train", type=Path, action="append", default=[], help="a training folder (repeat)")
+    ap.add_argument("--train", action="append", default=[], metavar="TRAINING=EVAL",
+                    help="a training folder and the evaluation folder that flew its checkpoint (repeat)")
     ap.add_argument("--round", type=Path, action="append", default=[], help="a DAgger round folder (repeat)")
     ap.add_argument("--out", type=Path, default=Path("runs/flywheel.md"))
     args = ap.parse_args()
-    trains, rounds = training_rows(args.eval, args.train), round_rows(args.round)
+    pairs = [tuple(Path(p) for p in t.split("=", 1)) for t in args.train]
+    trains, rounds = training_rows(pairs), round_rows(args.round)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(render(trains, rounds))
     if trains:

@@ -6,7 +6,8 @@ seed, per split, and the mean. Prints figures and writes OUT/seeds.json; asserts
     .venv/bin/python scripts/train_seeds.py --run runs/benchmark-train --run runs/dagger-round0 \\
         --seeds 0 1 2 --out runs/seeds
 
-The trainings share one feature cache (OUT/features), so the frozen tower runs once per frame.
+The trainings share one feature cache (OUT/features, or --feature-cache), so the frozen tower runs
+once per frame.
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ def main() -> None:
                     "(default: the checkpoint's own)")
     ap.add_argument("--source", type=Path, default=Path("data/benchmark/eval"))
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--feature-cache", type=Path, help="a feature cache to share with other trainings "
+                    "(default: OUT/features)")
     args = ap.parse_args()
     overrides = load_config_file(args.config) if args.config else {}
     if args.source == Path("data/benchmark/eval"):
@@ -46,7 +49,7 @@ def main() -> None:
     rows = []
     for seed in args.seeds:
         cfg = resolve({**overrides, "seed": seed, "workers": args.workers,
-                       "feature_cache": str(args.out / "features")})
+                       "feature_cache": str(args.feature_cache or args.out / "features")})
         t0 = time.monotonic()
         out = args.out / f"seed{seed}"
         train(cfg, args.run, out, resume=True, force=False, progress=False, log=None)

@@ -78,6 +78,11 @@ def validation_tables(group: Mapping[str, Any]) -> str:
     ])
 
 
+def _weights(cfg: Mapping[str, Any], runs: int) -> list[float]:
+    """Each run's sampling weight, in the order the runs were given (1 each unless configured)."""
+    return list(cfg.get("run_weights") or [1.0] * runs)
+
+
 def render(record: Mapping[str, Any], meta: Mapping[str, Any], metrics: list[dict[str, Any]]) -> str:
     cfg = meta["training_config"]
     p = meta["parameters"]
@@ -105,12 +110,13 @@ def render(record: Mapping[str, Any], meta: Mapping[str, Any], metrics: list[dic
         "The training loss is over the oversampled stream (turning frames repeated), the held-out loss over the "
         "held-out frames as they are: the two are not comparable in level.", "",
         "## Data", "",
-        _table(["run (as given)", "manifest sha256"], sorted(meta["runs"].items())), "",
+        _table(["run (as given)", "weight", "manifest sha256"],
+               [(run, f"{w:g}", sha) for (run, sha), w in zip(meta["runs"].items(), _weights(cfg, len(meta["runs"])))]), "",
         _table(["frames", "count"], sorted(meta["frames"].items())), "",
         "Validation holds out whole trajectories: `val` is a seeded "
         f"{cfg['val_fraction']:.0%} of the training split's trajectories; test splits of the shards, when present, "
         "are validated too.", "",
-        "## Validation (constrained greedy decoding, held-out trajectories)", "",
+        f"## Validation (decoding `{cfg.get('decode', 'greedy')}`, held-out trajectories)", "",
         "Majority: the training frames' most frequent class, scored on the same held-out frames. Directions use a "
         "dead band (|bin - 49| <= 1 is level / no turn). Hint use: on frames whose hint names a side, the predicted "
         "turn's side, and how often rebuilding the prompt with the mirrored hint (left <-> right) flips the "
