@@ -18,6 +18,7 @@ from typing import Any
 from aerialvla.actions import PRESETS, preset
 from aerialvla.errors import ConfigError
 from aerialvla.geofilter import YAW_RATE_SOURCES
+from aerialvla.ranges import number_problem
 from aerialvla.traveluav import LOG_PERIOD_S, image_step_s
 
 DEFAULTS: dict[str, Any] = {
@@ -126,14 +127,9 @@ def _number(cfg: Mapping[str, Any], section: str, key: str) -> float:
     """cfg[section][key], a finite number in its NUMBER_RANGES range, or a ConfigError naming it."""
     low, high, low_ok = NUMBER_RANGES[section, key]
     value = cfg[section][key]
-    if (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            and (low <= value if low_ok else low < value) and value <= high):
-        return float(value)
-    if math.isinf(high):
-        wanted = f"{'>=' if low_ok else '>'} {low:g}"
-    else:
-        wanted = f"in {'[' if low_ok else '('}{low:g}, {high:g}]"
-    raise ConfigError(f"{section}.{key} must be a finite number {wanted}, got {value!r}")
+    if wanted := number_problem(value, low, high, low_ok=low_ok):
+        raise ConfigError(f"{section}.{key} must be {wanted}, got {value!r}")
+    return float(value)
 
 
 def check_dataset_name(name: object) -> str:

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from aerialvla.errors import SettingsError
 from aerialvla.geometry import quat_from_euler, quat_to_matrix
+from aerialvla.ranges import number_problem
 
 CAMERA_FOLDERS = {
     "FrontCamera": "frontcamera",
@@ -106,10 +107,8 @@ def _number(table: dict[str, Any], key: str, default: float, where: str, *, low:
             high: float = math.inf) -> float:
     """table[key] (default when absent): a finite number in (low, high), or a SettingsError."""
     value = table.get(key, default)
-    if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            and low < value < high):
-        raise SettingsError(f"settings.json {where} {key} must be a finite number"
-                            + (f" in ({low:g}, {high:g})" if math.isfinite(low) else "") + f", got {value!r}")
+    if wanted := number_problem(value, low, high, low_ok=False, high_ok=False):
+        raise SettingsError(f"settings.json {where} {key} must be {wanted}, got {value!r}")
     return float(value)
 
 

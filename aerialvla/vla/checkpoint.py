@@ -121,9 +121,10 @@ def _check_sizes(folder: Path, config: dict[str, Any], meta: dict[str, Any]) -> 
                                       f"config makes it {value!r}")
 
 
-def check_checkpoint(folder: Path, meta: dict[str, Any]) -> None:
+def check_checkpoint(folder: Path, meta: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """Every file `load_model` reads is there and well formed, before any model is built; a LoRA
-    checkpoint's base is an existing local folder (never a hub repository id)."""
+    checkpoint's base is an existing local folder (never a hub repository id). Returns the JSON
+    files, parsed once, by name."""
     from aerialvla.vla.model import BaseModelError, read_base_config
 
     weights = {"compact": "model.safetensors", "lora": "adapter_model.safetensors"}[meta["kind"]]
@@ -131,11 +132,11 @@ def check_checkpoint(folder: Path, meta: dict[str, Any]) -> None:
     for name in (config, weights, "tokenizer.json", "tokenizer_config.json", "preprocessor_config.json"):
         if not (folder / name).is_file():
             raise CheckpointError(f"{folder} lacks {name}: not a complete checkpoint")
-    for name in (config, "tokenizer.json", "tokenizer_config.json", "preprocessor_config.json"):
-        _json_object(folder / name)
+    parsed = {name: _json_object(folder / name)
+              for name in (config, "tokenizer.json", "tokenizer_config.json", "preprocessor_config.json")}
     _check_safetensors(folder / weights)
     if meta["kind"] == "compact":
-        _check_sizes(folder, _json_object(folder / config), meta)
+        _check_sizes(folder, parsed[config], meta)
     else:
         base = meta.get("base")
         if not (isinstance(base, str) and base and Path(base).is_dir()):
@@ -145,6 +146,7 @@ def check_checkpoint(folder: Path, meta: dict[str, Any]) -> None:
             read_base_config(Path(base))
         except BaseModelError as e:
             raise CheckpointError(f"{folder}: {e}") from None
+    return parsed
 
 
 def load_model(folder: Path, meta: dict[str, Any], *, device: torch.device | None = None) -> tuple[Any, Any, Any]:
@@ -162,12 +164,12 @@ def load_model(folder: Path, meta: dict[str, Any], *, device: torch.device | Non
     hf_logging.disable_progress_bar()
     folder = Path(folder)
     device = device or torch.device("cpu")
-    check_checkpoint(folder, meta)
+    parsed = check_checkpoint(folder, meta)
     try:
         tokenizer = AutoTokenizer.from_pretrained(folder, local_files_only=True)
-        preprocess = ImagePreprocessor.from_hf(_json_object(folder / "preprocessor_config.json"))
+        preprocess = ImagePreprocessor.from_hf(parsed["preprocessor_config.json"])
         if meta["kind"] == "compact":
-            vocab = _json_object(folder / "config.json")["text_config"]["vocab_size"]
+            vocab = parsed["config.json"]["text_config"]["vocab_size"]
             if vocab != len(tokenizer):
                 raise CheckpointError(f"{folder / 'config.json'}: text_config.vocab_size is {vocab!r}, its tokenizer "
                                       f"has {len(tokenizer)} tokens")

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from aerialvla.errors import ConfigError
+from aerialvla.ranges import number_problem
 from aerialvla.vla.decoding import DECODE_RULES, DEFAULT_DECODE
 from pipeline.hashing import stable_hash
 
@@ -82,10 +83,8 @@ class TrainConfig:
             value = getattr(self, name)
             if value is None:  # minutes: the epochs count the steps
                 continue
-            if not (math.isfinite(value) and (low <= value if low_ok else low < value) and value < high):
-                wanted = (f"{'>=' if low_ok else '>'} {low:g}" if math.isinf(high)
-                          else f"in {'[' if low_ok else '('}{low:g}, {high:g})")
-                raise ConfigError(f"{name} must be a finite number {wanted}, got {value}")
+            if wanted := number_problem(value, low, high, low_ok=low_ok, high_ok=False):
+                raise ConfigError(f"{name} must be {wanted}, got {value}")
         for name, least in _INT_MINIMA.items():
             value = getattr(self, name)
             if value is not None and value < least:

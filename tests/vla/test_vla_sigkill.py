@@ -37,7 +37,7 @@ def test_sigkill_then_resume_gives_the_same_weights(tiny_run, tmp_path):
     first = subprocess.run(_cmd(tiny_run, tmp_path / "a", cfg), capture_output=True, text=True)
     assert first.returncode == 0, first.stderr
     b = tmp_path / "b"
-    _kill_when(_cmd(tiny_run, b, cfg), lambda: (b / "features" / "meta.json").is_file())
+    _kill_when(_cmd(tiny_run, b, cfg), lambda: any((b / "features").glob("*/meta.json")))  # features/<run identity>/
     _kill_when(_cmd(tiny_run, b, cfg, "--resume"), lambda: (b / "state.json").is_file()
                and json.loads((b / "state.json").read_text())["step"] >= 3)
     done = subprocess.run(_cmd(tiny_run, b, cfg, "--resume"), capture_output=True, text=True)
