@@ -142,7 +142,12 @@ def enable_gradient_checkpointing(model: nn.Module) -> None:
     """Keep only each layer's input for the backward pass and recompute the rest (activation memory
     for compute). Non-reentrant, so frozen embeddings (inputs without grad) still backpropagate into
     LoRA and the projector."""
-    model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+    kwargs = {"use_reentrant": False}
+    enable = getattr(model, "activation_checkpointing_enable", None)  # transformers 5.x; the old name warns
+    if enable is not None:
+        enable(activation_checkpointing_kwargs=kwargs)
+    else:
+        model.gradient_checkpointing_enable(gradient_checkpointing_kwargs=kwargs)
 
 
 def llava_of(model: nn.Module) -> LlavaForConditionalGeneration:
