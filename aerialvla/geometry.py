@@ -28,9 +28,28 @@ def quat_norm(q: ArrayLike) -> float:
     return math.sqrt(x * x + y * y + z * z + w * w)
 
 
+def vec_dot(a: ArrayLike, b: ArrayLike) -> float:
+    """Dot product of two vectors, correctly rounded: np.dot and np.linalg.norm of a vector go to
+    BLAS, whose kernel (and so the last bit) depends on the CPU; recordings must not."""
+    return math.fsum(x * y for x, y in zip(np.ravel(a).tolist(), np.ravel(b).tolist(), strict=True))
+
+
+def vec_norm(v: ArrayLike) -> float:
+    """Euclidean norm of a vector, the same on every CPU (see `vec_dot`)."""
+    return math.sqrt(vec_dot(v, v))
+
+
+def rotate_rows(v: ArrayLike, m: ArrayLike) -> Vec:
+    """v @ m for vector(s) v (..., 3) and a 3x3 matrix m, in a fixed order of IEEE operations:
+    numpy's `@` calls BLAS, whose result depends on the CPU (see `vec_dot`)."""
+    v = np.asarray(v, dtype=np.float64)
+    m = np.asarray(m, dtype=np.float64)
+    return v[..., 0, None] * m[0] + v[..., 1, None] * m[1] + v[..., 2, None] * m[2]
+
+
 def quat_normalize(q: ArrayLike) -> Vec:
     q = np.asarray(q, dtype=np.float64)
-    n = np.linalg.norm(q)
+    n = quat_norm(q)
     if not np.isfinite(n) or n == 0.0:
         raise ValueError(f"cannot normalise quaternion {q.tolist()}")
     return q / n
@@ -102,12 +121,12 @@ def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:
 
 def body_to_world(q: ArrayLike, v: ArrayLike) -> Vec:
     """Rotate body-frame vector(s) v (..., 3) into the world frame."""
-    return np.asarray(v, dtype=np.float64) @ quat_to_matrix(q).T
+    return rotate_rows(v, quat_to_matrix(q).T)
 
 
 def world_to_body(q: ArrayLike, v: ArrayLike) -> Vec:
     """Rotate world-frame vector(s) v (..., 3) into the body frame of orientation q."""
-    return np.asarray(v, dtype=np.float64) @ quat_to_matrix(q)
+    return rotate_rows(v, quat_to_matrix(q))
 
 
 def world_to_heading(yaw: float, v: ArrayLike) -> Vec:

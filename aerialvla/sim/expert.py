@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from aerialvla.geometry import wrap_angle
+from aerialvla.geometry import vec_dot, vec_norm, wrap_angle
 from aerialvla.sim.planner import NoPathError, plan_path
 from aerialvla.sim.vehicle import MAX_DEGREE_OF_FREEDOM, TICK_NS, Multirotor, VehicleState
 from aerialvla.sim.world import World
@@ -151,7 +151,7 @@ class Flight:
 
 
 def segment_clear(world: World, a: NDArray, b: NDArray, z: float, clearance: float, step: float = 0.5) -> bool:
-    n = max(2, int(math.ceil(float(np.linalg.norm(b - a)) / step)) + 1)
+    n = max(2, int(math.ceil(vec_norm(b - a) / step)) + 1)
     t = np.linspace(0.0, 1.0, n)[:, None]
     pts = np.column_stack([a * (1 - t) + b * t, np.full(n, z)])
     return bool((world.clearance(pts) >= clearance).all())
@@ -168,8 +168,8 @@ def delayed_route(
     for i in range(1, len(route) - 1):
         prev, cur, nxt = pts[-1], route[i], route[i + 1]
         leg_in = cur - prev
-        u = leg_in / max(float(np.linalg.norm(leg_in)), 1e-9)
-        d_max = min(delays_m[i - 1], 0.6 * float(np.linalg.norm(nxt - cur)))
+        u = leg_in / max(vec_norm(leg_in), 1e-9)
+        d_max = min(delays_m[i - 1], 0.6 * vec_norm(nxt - cur))
         chosen = 0.0
         for d in (d_max, d_max * 2 / 3, d_max / 3):
             p = cur + u * d
@@ -196,7 +196,7 @@ class _Follower:
         corner_speed = []
         for i in range(1, len(pts) - 1):
             a, b = seg[i - 1], seg[i]
-            cosang = float(np.dot(a, b) / max(self.seg_len[i - 1] * self.seg_len[i], 1e-12))
+            cosang = float(vec_dot(a, b) / max(self.seg_len[i - 1] * self.seg_len[i], 1e-12))
             turn = math.acos(max(-1.0, min(1.0, cosang)))
             corner_speed.append(cruise if turn < math.radians(15) else max(MIN_CORNER_SPEED, cruise * math.cos(turn)))
         self.corner_speed = corner_speed
@@ -207,8 +207,8 @@ class _Follower:
         best_s, best_d, best_i = None, math.inf, self.seg_i
         for i in range(self.seg_i, min(self.seg_i + 3, len(self.seg_len))):
             a, L = self.pts[i], self.seg_len[i]
-            t = 0.0 if L == 0 else float(np.clip(np.dot(xy - a, self.pts[i + 1] - a) / (L * L), 0.0, 1.0))
-            d = float(np.linalg.norm(a + t * (self.pts[i + 1] - a) - xy))
+            t = 0.0 if L == 0 else float(np.clip(vec_dot(xy - a, self.pts[i + 1] - a) / (L * L), 0.0, 1.0))
+            d = vec_norm(a + t * (self.pts[i + 1] - a) - xy)
             if d < best_d - 1e-9:
                 best_s, best_d, best_i = self.s[i] + t * L, d, i
         self.seg_i = best_i
@@ -249,7 +249,7 @@ class Expert:
         """Plan at the pilot's altitude; where that means a long detour (a forest, a row of
         houses), climb in CLIMB_STEP_M steps up to the ceiling and take the first short enough
         plan (or the last one). Raises NoPathError when no altitude gives a path."""
-        limit = DETOUR_FACTOR * float(np.linalg.norm(np.subtract(goal, start)[:2])) + DETOUR_SLACK_M
+        limit = DETOUR_FACTOR * vec_norm(np.subtract(goal, start)[:2]) + DETOUR_SLACK_M
         altitude, best, best_len = self.pilot.altitude, None, math.inf
         while True:
             try:
@@ -335,9 +335,9 @@ class Expert:
         reach the first corner before cruise level (the cruise phase turns there)."""
         xy, z = s.position[:2], float(s.position[2])
         leg = route[1] - route[0]
-        length = float(np.linalg.norm(leg))
+        length = vec_norm(leg)
         u = leg / max(length, 1e-9)
-        along = float(np.dot(xy - route[0], u))
+        along = vec_dot(xy - route[0], u)
         off_line = (xy - route[0]) - along * u
         frac = float(np.clip(z / z_cruise, FLY_OUT_MIN_FRACTION, 1.0)) if z_cruise < 0 else 1.0
         speed = self.pilot.speed * frac
@@ -354,12 +354,12 @@ class Expert:
             xy = s.position[:2]
             speed = float(np.hypot(*s.linear_velocity[:2]))
             arc = follow.project(xy)
-            to_end = float(np.linalg.norm(route[-1] - xy))
+            to_end = vec_norm(route[-1] - xy)
             if to_end < 0.5 and speed < 0.5:
                 return
             aim = follow.aim_at(arc + max(2.0, 0.5 * speed))
             delta = aim - xy
-            dist = float(np.linalg.norm(delta))
+            dist = vec_norm(delta)
             v = min(follow.speed_limit(arc), GAIN * to_end + 0.2) if dist > 1e-6 else 0.0
             vh = delta / max(dist, 1e-9) * v
             if v > 0.5:

@@ -17,6 +17,7 @@ catalogue words its context phrases by that kind.
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 from collections.abc import Callable
 from functools import lru_cache
@@ -329,8 +330,16 @@ def _build_park(b: _Builder) -> None:
     # A pond: an ellipse with a wobbly shore.
     px, py = rng.uniform(-90, 90, size=2)
     ra, rb = rng.uniform(22, 40), rng.uniform(16, 30)
-    ang = np.arctan2(gy - py, gx - px)
-    wobble = 1.0 + 0.12 * np.sin(3 * ang + rng.uniform(0, 6.3)) + 0.07 * np.sin(5 * ang)
+    # The shore's wobble, sin(3a + phase) and sin(5a) of each cell's angle a about the centre, by
+    # multiple-angle formulas in (cos a, sin a): np.arctan2 and np.sin over an array run a SIMD
+    # kernel the CPU chooses, whose last bits differ from machine to machine.
+    dx, dy = gx - px, gy - py
+    r = np.maximum(np.sqrt(dx * dx + dy * dy), 1e-9)
+    c, s = dx / r, dy / r
+    phase = rng.uniform(0, 6.3)
+    sin3, cos3 = s * (3.0 - 4.0 * s * s), c * (4.0 * c * c - 3.0)
+    sin5 = s * (5.0 - s * s * (20.0 - 16.0 * s * s))
+    wobble = 1.0 + 0.12 * (sin3 * math.cos(phase) + cos3 * math.sin(phase)) + 0.07 * sin5
     pond = ((gx - px) / ra) ** 2 + ((gy - py) / rb) ** 2 <= wobble ** 2
     # Winding dirt paths: smooth random curves across the map, 3-5 m wide.
     path = np.zeros_like(pond)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from aerialvla.geometry import vec_norm
 from aerialvla.sim.world import World
 
 # How far around the start-goal bounding box the first A* window reaches; the full map is the fallback.
@@ -51,7 +52,7 @@ class Grid:
         return out
 
     def segment_free(self, a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
-        n = max(2, int(math.ceil(float(np.linalg.norm(np.subtract(b, a))) / (0.25 * self.res))) + 1)
+        n = max(2, int(math.ceil(vec_norm(np.subtract(b, a)) / (0.25 * self.res))) + 1)
         t = np.linspace(0.0, 1.0, n)[:, None]
         return bool(self.free_at(np.asarray(a) * (1 - t) + np.asarray(b) * t).all())
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aerialvla.geometry import quat_from_euler
+from aerialvla.geometry import quat_from_euler, vec_norm
 from aerialvla.sim.cameras import CAMERA_FOLDERS, load_camera_table
 from aerialvla.sim.catalogue import asset_name, distractors_of
 from aerialvla.sim.expert import Expert, Flight, Pilot
@@ -66,7 +66,7 @@ class EpisodeResult:
 
 
 def landing_error(flight: Flight, target: SceneObject) -> float:
-    return float(np.linalg.norm(flight.final_position - np.asarray(target.position, dtype=np.float64)))
+    return vec_norm(flight.final_position - np.asarray(target.position, dtype=np.float64))
 
 
 def fly_episode(world: World, spec: EpisodeSpec, rng: np.random.Generator) -> tuple[EpisodeResult, Flight | None]:

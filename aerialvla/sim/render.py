@@ -21,13 +21,14 @@ static primitives 1..99 and scene objects 100..254 (see world.py) -> fixed rando
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from aerialvla.geometry import quat_multiply, quat_to_matrix
+from aerialvla.geometry import quat_multiply, quat_to_matrix, rotate_rows, vec_norm
 from aerialvla.sim.cameras import CameraSpec
 from aerialvla.sim.world import (
     HIT_KERNELS,
@@ -45,7 +46,7 @@ NEAR_M = 0.01
 # numpy's per-call overhead, not the pixel count, would dominate a per-primitive loop.
 SMALL_RECT_PX = 1024
 
-SUN_DIRECTION = np.array([0.4, 0.25, -0.88]) / np.linalg.norm([0.4, 0.25, -0.88])  # towards the sun
+SUN_DIRECTION = np.array([0.4, 0.25, -0.88]) / vec_norm([0.4, 0.25, -0.88])  # towards the sun
 AMBIENT, DIFFUSE = 0.4, 0.6
 HAZE_M = 1500.0  # distance at which the haze reaches 1 - 1/e
 _HAZE_COLOR = np.array([200.0, 218.0, 235.0])
@@ -85,7 +86,7 @@ def camera_pose(position: NDArray, orientation_xyzw: NDArray, camera: CameraSpec
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """World position and (x, y, z, w) orientation of `camera` on a vehicle at this pose."""
     r_wb = quat_to_matrix(orientation_xyzw)
-    pos = np.asarray(position, dtype=np.float64) + r_wb @ np.asarray(camera.position, dtype=np.float64)
+    pos = np.asarray(position, dtype=np.float64) + rotate_rows(camera.position, r_wb.T)
     return pos, quat_multiply(orientation_xyzw, camera.orientation_body())
 
 
@@ -95,7 +96,7 @@ def _rect_bounds(packed, origin: NDArray, r_wc: NDArray, camera: CameraSpec
     a visibility flag, and the distance from the camera to the bounding box."""
     lo, hi = packed.lo, packed.hi
     corners = np.where(_CORNER_SEL[None], hi[:, None, :], lo[:, None, :])  # (P, 8, 3)
-    cam = (corners - origin) @ r_wc  # camera frame: x depth, y right, z down
+    cam = rotate_rows(corners - origin, r_wc)  # camera frame: x depth, y right, z down
     a, b = cam[:, _EDGES[:, 0]], cam[:, _EDGES[:, 1]]  # (P, 12, 3)
     ax, bx = a[..., 0], b[..., 0]
     crossing = (ax - NEAR_M) * (bx - NEAR_M) < 0
@@ -233,12 +234,38 @@ def _seg_rgb(seg: NDArray[np.int32]) -> NDArray[np.uint8]:
     return rgb
 
 
+# exp(-r) on [0, ln 2): Taylor coefficients (-1)^n / n!, degree 7 (truncation error < 1.3e-6).
+_EXP_NEG_COEFFS = tuple(np.float32((-1) ** n / math.factorial(n)) for n in range(7, -1, -1))
+_LN2 = np.float32(0.6931471805599453)  # ln 2 as a literal: no libm call
+_INV_LN2 = np.float32(1.4426950408889634)
+
+
+def _exp_neg(x: NDArray[np.float32]) -> NDArray[np.float32]:
+    """exp(-x) for x >= 0, float32, from IEEE-exact operations only (+, *, floor, ldexp): np.exp
+    runs an AVX-512, AVX2 or baseline kernel chosen by the CPU, whose results differ in the last
+    bit, and that flips shaded pixels; these give the same bits on every machine. In place where
+    possible: every image-sized temporary costs page faults."""
+    r = np.minimum(x, np.float32(80.0))  # exp(-80) ~ 2e-35 is still a normal float32; far is far
+    k = np.multiply(r, _INV_LN2)
+    np.floor(k, out=k)
+    p = np.multiply(k, _LN2)
+    r -= p  # x = k ln 2 + r
+    np.multiply(r, _EXP_NEG_COEFFS[0], out=p)  # Horner
+    p += _EXP_NEG_COEFFS[1]
+    for c in _EXP_NEG_COEFFS[2:]:
+        p *= r
+        p += c
+    e = k.astype(np.int32)
+    np.negative(e, out=e)
+    return np.ldexp(p, e, out=p)
+
+
 def _shade(albedo, normal, t: NDArray, sky: NDArray) -> NDArray[np.uint8]:
     """Lambert (fixed sun + ambient) and distance haze; the sky keeps its own colour."""
     lx, ly, lz = (float(v) for v in SUN_DIRECTION)
     lambert = normal[0] * lx + normal[1] * ly + normal[2] * lz
     light = AMBIENT + DIFFUSE * np.maximum(lambert, 0.0)
-    keep = np.exp(np.where(sky, np.float32(0), t) * np.float32(-1.0 / HAZE_M))
+    keep = _exp_neg(np.where(sky, np.float32(0), t) * np.float32(1.0 / HAZE_M))
     light = np.where(sky, np.float32(1), light * keep)
     fog = np.where(sky, np.float32(0), 1.0 - keep)
     return np.stack([albedo[c] * light + (fog * float(_HAZE_COLOR[c]) + 0.5) for c in range(3)],

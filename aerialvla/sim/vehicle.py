@@ -32,6 +32,8 @@ from aerialvla.geometry import (
     euler_of,
     quat_from_euler,
     quat_normalize,
+    vec_dot,
+    vec_norm,
     world_to_body,
     wrap_angle,
 )
@@ -134,7 +136,7 @@ _HOLD = _Yaw("hold")
 
 class _Hover(_Command):
     def finished(self, vehicle: Multirotor) -> bool:
-        return float(np.linalg.norm(vehicle.state.linear_velocity)) <= HOVER_REST_SPEED
+        return vec_norm(vehicle.state.linear_velocity) <= HOVER_REST_SPEED
 
 
 class _Velocity(_Command):
@@ -150,11 +152,11 @@ class _ToPosition(_Command):
         self.goal, self.speed, self.remaining_ns, self.yaw = goal, speed, timeout_ns, yaw
 
     def finished(self, vehicle: Multirotor) -> bool:
-        return float(np.linalg.norm(self.goal - vehicle.state.position)) <= POSITION_TOLERANCE
+        return vec_norm(self.goal - vehicle.state.position) <= POSITION_TOLERANCE
 
     def setpoint(self, vehicle: Multirotor) -> tuple[Vec, _Yaw]:
         delta = self.goal - vehicle.state.position
-        dist = float(np.linalg.norm(delta))
+        dist = vec_norm(delta)
         # Slow down early enough to brake at half the acceleration limit, so the goal is not overshot.
         speed = min(self.speed, dist / POSITION_TAU, math.sqrt(vehicle.max_accel * dist))
         return delta / dist * speed, self.yaw
@@ -341,7 +343,7 @@ class Multirotor:
             raise ValueError(f"speed must be > 0, got {speed}")
         goal = _vector(position, "position")
         if timeout_s is None:
-            timeout_s = 2.0 * float(np.linalg.norm(goal - self.state.position)) / speed + 10.0
+            timeout_s = 2.0 * vec_norm(goal - self.state.position) / speed + 10.0
         self._start(_ToPosition(goal, float(speed), _timeout_ns(timeout_s), yaw_command(drivetrain, yaw_mode)), blocking)
 
     def move_to_z(
@@ -444,7 +446,7 @@ class Multirotor:
         s = self.state
 
         dv = (v_cmd - s.linear_velocity) * min(1.0, dt / self.velocity_tau)
-        dv_norm = float(np.linalg.norm(dv))
+        dv_norm = vec_norm(dv)
         if dv_norm > self.max_accel * dt:
             dv *= self.max_accel * dt / dv_norm
         v = s.linear_velocity + dv
@@ -499,7 +501,7 @@ class Multirotor:
 
     def _sweep(self, start: Vec, end: Vec) -> tuple[str | None, Vec, Vec]:
         """First collision along start->end, probed every radius/2: (name, last free point, colliding point)."""
-        n = max(1, math.ceil(float(np.linalg.norm(end - start)) / (0.5 * self.radius)))
+        n = max(1, math.ceil(vec_norm(end - start) / (0.5 * self.radius)))
         free = start
         for i in range(1, n + 1):
             probe = start + (end - start) * (i / n)
@@ -525,7 +527,7 @@ class Multirotor:
         A teleport into an obstacle has no motion: its contact point is the body centre and its normal is zero.
         """
         centre, probe_centre = self.body_centre(position), self.body_centre(probe)
-        m = float(np.linalg.norm(motion))
+        m = vec_norm(motion)
         if name == GROUND_NAME:
             impact = np.array([probe_centre[0], probe_centre[1], 0.0])
             normal = np.array([0.0, 0.0, -1.0])
@@ -538,7 +540,7 @@ class Multirotor:
             reach = float(t[0])
             if math.isfinite(reach):
                 impact, normal = centre + direction * reach, np.asarray(normals[0], dtype=np.float64)
-                depth = max(0.0, self.radius - (reach - float(np.dot(probe_centre - centre, direction))))
+                depth = max(0.0, self.radius - (reach - vec_dot(probe_centre - centre, direction)))
             else:  # a grazing contact the centre ray misses: the probe point and the reversed motion
                 impact, normal, depth = probe_centre, -direction, 0.0
         info = CollisionInfo(name, position.copy(), impact, normal, depth, self.state.time_ns)

@@ -1,0 +1,78 @@
+"""A recording is the same bytes on every x86-64 CPU (issue 14).
+
+numpy picks its vector kernels when it is imported (NPY_DISABLE_CPU_FEATURES turns targets off),
+OpenBLAS picks its kernels by CPU at load (OPENBLAS_CORETYPE overrides it), OpenCV dispatches on its
+own (OPENCV_CPU_DISABLE). So one short episode is recorded twice, each in a fresh interpreter: once
+as this CPU runs it, once with all of these sent down other paths; every file must have the same
+bytes. The second child reports which numpy targets it really had, so a renamed variable cannot
+make the test pass without doing anything.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import aerialvla
+
+REPO = Path(aerialvla.__file__).resolve().parents[1]
+
+RECORD = """
+import json, sys
+from pathlib import Path
+from aerialvla.sim import simulate as sim
+from aerialvla.sim.expert import PilotProfile
+
+try:
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+except ImportError:  # numpy 1.x
+    from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+tiny = sim.EpisodeProfile(
+    start_distance=(20.0, 25.0),
+    pilot=PilotProfile(speed=(6.0, 8.0), altitude=(10.0, 11.0), climb_rate=(3.0, 3.0), descent_rate=(3.0, 3.0),
+                       reaction_delay=(0.5, 1.0), hover=(0.3, 0.3), ceiling=11.0))
+report = sim.simulate(Path(sys.argv[1]), ["CityBlocks"], 2, 11, 1, progress=False, profile=tiny)
+print(json.dumps({"written": len(report.written),
+                  "targets": [t for t in __cpu_dispatch__ if __cpu_features__.get(t)]}))
+"""
+
+# OpenCV's dispatched optimisations above SSE2 (an unknown name is ignored).
+OPENCV_OFF = "SSE3,SSSE3,SSE4_1,POPCNT,SSE4_2,AVX,FP16,AVX2,FMA3,AVX_VNNI,AVX512_SKX,AVX512_CLX,AVX512_ICL"
+
+
+CPU_VARIABLES = ("NPY_DISABLE_CPU_FEATURES", "NPY_ENABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "OPENCV_CPU_DISABLE")
+
+
+def record(out: Path, env: dict[str, str]) -> dict:
+    """Record in a fresh interpreter that imports this checkout, with `env` as its only CPU settings."""
+    base = {k: v for k, v in os.environ.items() if k not in CPU_VARIABLES}
+    env = {**base, **env, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", RECORD, str(out)], env=env, capture_output=True, text=True,
+                          timeout=300, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.slow
+def test_a_recording_does_not_depend_on_the_vector_unit(tmp_path):
+    native = record(tmp_path / "native", {})
+    if not native["targets"]:
+        pytest.skip("this CPU has none of numpy's dispatch targets above its baseline: "
+                    "there is no other vector path to compare with")
+    other = record(tmp_path / "other", {"NPY_DISABLE_CPU_FEATURES": " ".join(native["targets"]),
+                                        "OPENBLAS_CORETYPE": "Nehalem", "OPENCV_CPU_DISABLE": OPENCV_OFF})
+    assert other["targets"] == [], "NPY_DISABLE_CPU_FEATURES did not take numpy off its vector targets"
+    assert native["written"] == other["written"] == 2
+    a, b = tree(tmp_path / "native"), tree(tmp_path / "other")
+    assert a.keys() == b.keys() and sum(k.endswith(".png") for k in a) > 200
+    differ = sorted(k for k in a if a[k] != b[k])
+    assert not differ, f"{len(differ)} of {len(a)} files differ, e.g. {differ[:5]}"
