@@ -5,6 +5,9 @@ y right, z down, rotated by the full attitude (roll, pitch, yaw). Heading frame:
 without roll and pitch (x forward level, y right level, z down along the world's z), i.e. the world
 frame rotated by yaw alone. Quaternions are numpy arrays in (x, y, z, w) order, as TravelUAV logs
 store them. Yaw is the rotation about +z (down): positive turns right, clockwise seen from above.
+
+Every result is the same bits on every machine, as recordings and shards must be: trigonometry is
+fdlibm's (`aerialvla.fdlibm`), products and norms are written out rather than sent to BLAS.
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from aerialvla import fdlibm
 
 Vec = NDArray[np.float64]
 
@@ -73,9 +78,9 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> Vec:
     Same order as AirSim's `euler_to_quaternion(roll, pitch, yaw)`; note the argument order
     (the official TravelUAV tools swap roll and pitch in one place: we do not).
     """
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    cr, sr = fdlibm.cos(roll / 2), fdlibm.sin(roll / 2)
+    cp, sp = fdlibm.cos(pitch / 2), fdlibm.sin(pitch / 2)
+    cy, sy = fdlibm.cos(yaw / 2), fdlibm.sin(yaw / 2)
     return np.array(
         [
             sr * cp * cy - cr * sp * sy,
@@ -89,9 +94,9 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> Vec:
 def euler_of(q: ArrayLike) -> tuple[float, float, float]:
     """(roll, pitch, yaw) radians of an (x, y, z, w) quaternion; inverse of `quat_from_euler`."""
     x, y, z, w = quat_normalize(q)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    roll = fdlibm.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = fdlibm.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = fdlibm.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return roll, pitch, yaw
 
 
@@ -102,7 +107,7 @@ def yaw_of(q: ArrayLike) -> float:
     if not math.isfinite(n) or n == 0.0:
         raise ValueError(f"cannot normalise quaternion {[x, y, z, w]}")
     x, y, z, w = x / n, y / n, z / n, w / n
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return fdlibm.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:
@@ -131,7 +136,7 @@ def world_to_body(q: ArrayLike, v: ArrayLike) -> Vec:
 
 def world_to_heading(yaw: float, v: ArrayLike) -> Vec:
     """World vector(s) into the heading (yaw-only) frame of yaw: x forward level, y right level, z down."""
-    c, s = math.cos(yaw), math.sin(yaw)
+    c, s = fdlibm.cos(yaw), fdlibm.sin(yaw)
     v = np.asarray(v, dtype=np.float64)
     x = c * v[..., 0] + s * v[..., 1]
     y = -s * v[..., 0] + c * v[..., 1]

@@ -7,6 +7,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from aerialvla import fdlibm
 from aerialvla.geometry import world_to_body
 
 # Below this horizontal distance the bearing is undefined; the released code then gives no hint.
@@ -31,7 +32,7 @@ def bearing_deg(position: ArrayLike, orientation_xyzw: ArrayLike, target: ArrayL
     x, y, _ = world_to_body(orientation_xyzw, rel)
     if math.hypot(x, y) < MIN_HORIZONTAL_M:
         return None
-    return math.degrees(math.atan2(y, x))
+    return math.degrees(fdlibm.atan2(y, x))
 
 
 def hint_for_bearing(theta: float | None) -> str:

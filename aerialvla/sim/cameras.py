@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from aerialvla import fdlibm
 from aerialvla.errors import SettingsError
 from aerialvla.geometry import quat_from_euler, quat_to_matrix
 
@@ -55,7 +56,7 @@ class CameraSpec:
     @property
     def focal_px(self) -> float:
         """Focal length in pixels; AirSim's FOV_Degrees is horizontal and pixels are square."""
-        return (self.width / 2.0) / math.tan(math.radians(self.fov_deg) / 2.0)
+        return (self.width / 2.0) / fdlibm.tan(math.radians(self.fov_deg) / 2.0)
 
     def orientation_body(self) -> NDArray[np.float64]:
         """(x, y, z, w) of the camera frame in the body frame (camera x = optical axis)."""

@@ -20,6 +20,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from aerialvla import fdlibm
 from aerialvla.geometry import wrap_angle
 from aerialvla.sim.world import OBJECT_SEG_IDS, Box, Cylinder, Primitive, SceneObject, Sphere, World
 
@@ -410,7 +411,7 @@ def _find_spot(world: World, fp: _Footprints, cat: Category, rng: np.random.Gene
             x, y = rng.uniform(-edge, edge, size=2)
         else:
             r, a = rng.uniform(*ring), rng.uniform(-math.pi, math.pi)
-            x, y = centre[0] + r * math.cos(a), centre[1] + r * math.sin(a)
+            x, y = centre[0] + r * fdlibm.cos(a), centre[1] + r * fdlibm.sin(a)
             if abs(x) > edge or abs(y) > edge:
                 continue
         ground = world.ground_class(float(x), float(y))

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from aerialvla import fdlibm
 from aerialvla.geometry import vec_dot, vec_norm, wrap_angle
 from aerialvla.sim.planner import NoPathError, plan_path
 from aerialvla.sim.vehicle import MAX_DEGREE_OF_FREEDOM, TICK_NS, Multirotor, VehicleState
@@ -197,8 +198,8 @@ class _Follower:
         for i in range(1, len(pts) - 1):
             a, b = seg[i - 1], seg[i]
             cosang = float(vec_dot(a, b) / max(self.seg_len[i - 1] * self.seg_len[i], 1e-12))
-            turn = math.acos(max(-1.0, min(1.0, cosang)))
-            corner_speed.append(cruise if turn < math.radians(15) else max(MIN_CORNER_SPEED, cruise * math.cos(turn)))
+            turn = fdlibm.acos(max(-1.0, min(1.0, cosang)))
+            corner_speed.append(cruise if turn < math.radians(15) else max(MIN_CORNER_SPEED, cruise * fdlibm.cos(turn)))
         self.corner_speed = corner_speed
 
     def project(self, xy: NDArray) -> float:
@@ -279,7 +280,7 @@ class Expert:
         spot = plan[-1]
         face = None
         if target is not None and float(np.hypot(*(np.asarray(target)[:2] - spot[:2]))) > 0.5:
-            face = math.atan2(target[1] - spot[1], target[0] - spot[0])
+            face = fdlibm.atan2(target[1] - spot[1], target[0] - spot[0])
         route, used = delayed_route(self.world, route, z_cruise, [d * p.speed for d in delays], self.clearance)
         ticks = [TickSample(vehicle.state.time_ns // TICK_NS, vehicle.state, vehicle.imu())]
 
@@ -313,7 +314,7 @@ class Expert:
     def _climb(self, vehicle: Multirotor, route: NDArray, z_cruise: float) -> None:
         p = self.pilot
         d = route[1] - route[0]
-        heading = math.atan2(d[1], d[0])
+        heading = fdlibm.atan2(d[1], d[0])
         t0 = vehicle.state.time_ns
         while True:
             s = vehicle.state
@@ -363,7 +364,7 @@ class Expert:
             v = min(follow.speed_limit(arc), GAIN * to_end + 0.2) if dist > 1e-6 else 0.0
             vh = delta / max(dist, 1e-9) * v
             if v > 0.5:
-                yaw = math.atan2(vh[1], vh[0])
+                yaw = fdlibm.atan2(vh[1], vh[0])
             vz = float(np.clip(GAIN * (z_cruise - s.position[2]), -2.0, 2.0))
             self._command(vehicle, np.array([vh[0], vh[1], vz]), yaw)
 

@@ -17,7 +17,6 @@ catalogue words its context phrases by that kind.
 from __future__ import annotations
 
 import hashlib
-import math
 import re
 from collections.abc import Callable
 from functools import lru_cache
@@ -25,6 +24,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from aerialvla import fdlibm
 from aerialvla.errors import AerialVLAError
 from aerialvla.sim.catalogue import place_targets
 from aerialvla.sim.world import PATTERN_WINDOWS, Box, Cylinder, Ground, Primitive, Sphere, World
@@ -324,6 +324,11 @@ def _scatter_trees(b: _Builder, x0, y0, x1, y1, n: int, heights: tuple[float, fl
     return placed
 
 
+def _sin(a: np.ndarray) -> np.ndarray:
+    """np.sin through fdlibm: np.sin calls the C library, whose last bit depends on the machine."""
+    return np.array([fdlibm.sin(v) for v in a.tolist()])
+
+
 def _build_park(b: _Builder) -> None:
     rng = b.rng
     gx, gy = b.cell_centres()
@@ -331,15 +336,15 @@ def _build_park(b: _Builder) -> None:
     px, py = rng.uniform(-90, 90, size=2)
     ra, rb = rng.uniform(22, 40), rng.uniform(16, 30)
     # The shore's wobble, sin(3a + phase) and sin(5a) of each cell's angle a about the centre, by
-    # multiple-angle formulas in (cos a, sin a): np.arctan2 and np.sin over an array run a SIMD
-    # kernel the CPU chooses, whose last bits differ from machine to machine.
+    # multiple-angle formulas in (cos a, sin a): np.arctan2 over an array runs a SIMD kernel the
+    # CPU chooses, whose last bits differ from machine to machine.
     dx, dy = gx - px, gy - py
     r = np.maximum(np.sqrt(dx * dx + dy * dy), 1e-9)
     c, s = dx / r, dy / r
     phase = rng.uniform(0, 6.3)
     sin3, cos3 = s * (3.0 - 4.0 * s * s), c * (4.0 * c * c - 3.0)
     sin5 = s * (5.0 - s * s * (20.0 - 16.0 * s * s))
-    wobble = 1.0 + 0.12 * (sin3 * math.cos(phase) + cos3 * math.sin(phase)) + 0.07 * sin5
+    wobble = 1.0 + 0.12 * (sin3 * fdlibm.cos(phase) + cos3 * fdlibm.sin(phase)) + 0.07 * sin5
     pond = ((gx - px) / ra) ** 2 + ((gy - py) / rb) ** 2 <= wobble ** 2
     # Winding dirt paths: smooth random curves across the map, 3-5 m wide.
     path = np.zeros_like(pond)
@@ -347,7 +352,7 @@ def _build_park(b: _Builder) -> None:
         horizontal = rng.random() < 0.5
         t = np.linspace(-b.half - _MARGIN, b.half + _MARGIN, 200)
         offset = rng.uniform(-150, 150) + sum(
-            rng.uniform(8, 30) * np.sin(t / rng.uniform(30, 90) + rng.uniform(0, 6.3)) for _ in range(2))
+            rng.uniform(8, 30) * _sin(t / rng.uniform(30, 90) + rng.uniform(0, 6.3)) for _ in range(2))
         pts = np.stack([t, offset], axis=1) if horizontal else np.stack([offset, t], axis=1)
         cells = ((pts - b.x0) / GROUND_RES).astype(np.int32)[:, ::-1]  # (col=y, row=x) for cv2
         canvas = np.zeros(path.shape, dtype=np.uint8)

@@ -39,6 +39,7 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 import numpy as np
 from tqdm import tqdm
 
+from aerialvla import fdlibm
 from aerialvla.errors import AerialVLAError
 
 from aerialvla.sim.catalogue import CATALOGUE, place_targets
@@ -144,7 +145,7 @@ def _ground_spot(world: World, rng: np.random.Generator, centre: np.ndarray, rin
         if k % _ANGLES_PER_DISTANCE == 0:  # several directions per distance: far starts stay as likely as near ones
             r = rng.uniform(*ring)
         a = rng.uniform(-math.pi, math.pi)
-        p = centre[:2] + r * np.array([math.cos(a), math.sin(a)])
+        p = centre[:2] + r * np.array([fdlibm.cos(a), fdlibm.sin(a)])
         if np.all(np.abs(p) <= edge) and endpoint_free(world, p, altitude=altitude, clearance=CLEARANCE_M,
                                                        column_clearance=COLUMN_CLEARANCE_M, grid_res=GRID_RES_M):
             return np.array([p[0], p[1], 0.0])

@@ -27,6 +27,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from aerialvla import fdlibm
 from aerialvla.geometry import (
     body_to_world,
     euler_of,
@@ -494,7 +495,7 @@ class Multirotor:
         elif cmd.mode == "angle":
             rate = wrap_angle(cmd.value - self.yaw) / dt
         elif cmd.mode == "forward" and math.hypot(v_cmd[0], v_cmd[1]) > FORWARD_MIN_SPEED:
-            rate = wrap_angle(math.atan2(v_cmd[1], v_cmd[0]) + cmd.value - self.yaw) / dt
+            rate = wrap_angle(fdlibm.atan2(v_cmd[1], v_cmd[0]) + cmd.value - self.yaw) / dt
         else:
             rate = 0.0
         return float(np.clip(rate, -self.max_yaw_rate, self.max_yaw_rate))

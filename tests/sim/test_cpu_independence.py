@@ -2,10 +2,11 @@
 
 numpy picks its vector kernels when it is imported (NPY_DISABLE_CPU_FEATURES turns targets off),
 OpenBLAS picks its kernels by CPU at load (OPENBLAS_CORETYPE overrides it), OpenCV dispatches on its
-own (OPENCV_CPU_DISABLE). So one short episode is recorded twice, each in a fresh interpreter: once
-as this CPU runs it, once with all of these sent down other paths; every file must have the same
-bytes. The second child reports which numpy targets it really had, so a renamed variable cannot
-make the test pass without doing anything.
+own (OPENCV_CPU_DISABLE), and glibc's libm runs FMA or non-FMA code by CPU (GLIBC_TUNABLES masks
+the features; other C libraries ignore it). So two short episodes are recorded twice, each in a
+fresh interpreter: once as this CPU runs them, once with all of these sent down other paths; every
+file must have the same bytes. The second child reports which numpy targets it really had, so a
+renamed variable cannot make the test pass without doing anything.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ REPO = Path(aerialvla.__file__).resolve().parents[1]
 RECORD = """
 import json, sys
 from pathlib import Path
+import cv2
 from aerialvla.sim import simulate as sim
 from aerialvla.sim.expert import PilotProfile
 
@@ -37,21 +39,25 @@ tiny = sim.EpisodeProfile(
     pilot=PilotProfile(speed=(6.0, 8.0), altitude=(10.0, 11.0), climb_rate=(3.0, 3.0), descent_rate=(3.0, 3.0),
                        reaction_delay=(0.5, 1.0), hover=(0.3, 0.3), ceiling=11.0))
 report = sim.simulate(Path(sys.argv[1]), ["CityBlocks"], 2, 11, 1, progress=False, profile=tiny)
+# OpenCV marks a dispatched feature *NAME, and one it will not use NAME?.
 print(json.dumps({"written": len(report.written),
-                  "targets": [t for t in __cpu_dispatch__ if __cpu_features__.get(t)]}))
+                  "targets": [t for t in __cpu_dispatch__ if __cpu_features__.get(t)],
+                  "opencv": [f for f in cv2.getCPUFeaturesLine().split() if f[0] == "*" and f[-1] != "?"]}))
 """
 
-# OpenCV's dispatched optimisations above SSE2 (an unknown name is ignored).
-OPENCV_OFF = "SSE3,SSSE3,SSE4_1,POPCNT,SSE4_2,AVX,FP16,AVX2,FMA3,AVX_VNNI,AVX512_SKX,AVX512_CLX,AVX512_ICL"
-
-
-CPU_VARIABLES = ("NPY_DISABLE_CPU_FEATURES", "NPY_ENABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "OPENCV_CPU_DISABLE")
+# OpenCV's dispatched optimisations, named as cv2.getCPUFeaturesLine() prints them.
+OPENCV_OFF = "SSSE3,SSE4.1,POPCNT,SSE4.2,AVX,FP16,AVX2,FMA3,AVX_VNNI,AVX512-SKX,AVX512-CLX"
+# libm's FMA code needs AVX2 and FMA; glibc names them so since 2.33 (older ones ignore these).
+GLIBC_NO_FMA = "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX512F,-AVX512DQ,-AVX512VL,-AVX512BW"
+CPU_VARIABLES = ("NPY_DISABLE_CPU_FEATURES", "NPY_ENABLE_CPU_FEATURES", "OPENBLAS_CORETYPE", "OPENCV_CPU_DISABLE",
+                 "GLIBC_TUNABLES")
 
 
 def record(out: Path, env: dict[str, str]) -> dict:
     """Record in a fresh interpreter that imports this checkout, with `env` as its only CPU settings."""
     base = {k: v for k, v in os.environ.items() if k not in CPU_VARIABLES}
-    env = {**base, **env, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    path = [str(REPO), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
+    env = {**base, **env, "PYTHONPATH": os.pathsep.join(path)}
     done = subprocess.run([sys.executable, "-c", RECORD, str(out)], env=env, capture_output=True, text=True,
                           timeout=300, check=False)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -69,8 +75,10 @@ def test_a_recording_does_not_depend_on_the_vector_unit(tmp_path):
         pytest.skip("this CPU has none of numpy's dispatch targets above its baseline: "
                     "there is no other vector path to compare with")
     other = record(tmp_path / "other", {"NPY_DISABLE_CPU_FEATURES": " ".join(native["targets"]),
-                                        "OPENBLAS_CORETYPE": "Nehalem", "OPENCV_CPU_DISABLE": OPENCV_OFF})
+                                        "OPENBLAS_CORETYPE": "Nehalem", "OPENCV_CPU_DISABLE": OPENCV_OFF,
+                                        "GLIBC_TUNABLES": GLIBC_NO_FMA})
     assert other["targets"] == [], "NPY_DISABLE_CPU_FEATURES did not take numpy off its vector targets"
+    assert other["opencv"] == [], "OPENCV_CPU_DISABLE did not take OpenCV off its dispatched code"
     assert native["written"] == other["written"] == 2
     a, b = tree(tmp_path / "native"), tree(tmp_path / "other")
     assert a.keys() == b.keys() and sum(k.endswith(".png") for k in a) > 200
