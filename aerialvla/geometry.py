@@ -34,8 +34,9 @@ def quat_norm(q: ArrayLike) -> float:
 
 
 def vec_dot(a: ArrayLike, b: ArrayLike) -> float:
-    """Dot product of two vectors, correctly rounded: np.dot and np.linalg.norm of a vector go to
-    BLAS, whose kernel (and so the last bit) depends on the CPU; recordings must not."""
+    """Dot product of two vectors, the products summed exactly then rounded once (math.fsum):
+    np.dot and np.linalg.norm of a vector go to BLAS, whose kernel (and so the last bit) depends on
+    the CPU; recordings must not."""
     return math.fsum(x * y for x, y in zip(np.ravel(a).tolist(), np.ravel(b).tolist(), strict=True))
 
 
