@@ -10,6 +10,12 @@ alone. Errors are fdlibm's (below 1 ulp); tan, asin and acos, composed of them, 
 Arguments past |x| = 2^20 pi/2 (which fdlibm reduces with a multi-precision 2/pi) and special
 values (infinities, NaN, zeros for atan2) go to the math module: no simulation reaches the
 former, and the latter have exact results or raise as math does.
+
+The constants and the order of operations follow fdlibm, whose notice is kept as it asks:
+    Copyright (C) 1993 by Sun Microsystems, Inc. All rights reserved.
+    Developed at SunPro, a Sun Microsystems, Inc. business.
+    Permission to use, copy, modify, and distribute this software is freely granted, provided
+    that this notice is preserved.
 """
 
 from __future__ import annotations
