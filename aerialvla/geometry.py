@@ -5,6 +5,9 @@ y right, z down, rotated by the full attitude (roll, pitch, yaw). Heading frame:
 without roll and pitch (x forward level, y right level, z down along the world's z), i.e. the world
 frame rotated by yaw alone. Quaternions are numpy arrays in (x, y, z, w) order, as TravelUAV logs
 store them. Yaw is the rotation about +z (down): positive turns right, clockwise seen from above.
+
+Every result is the same bits on every machine, as recordings and shards must be: trigonometry is
+fdlibm's (`aerialvla.fdlibm`), products and norms are written out rather than sent to BLAS.
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from aerialvla import fdlibm
 
 Vec = NDArray[np.float64]
 
@@ -28,9 +33,29 @@ def quat_norm(q: ArrayLike) -> float:
     return math.sqrt(x * x + y * y + z * z + w * w)
 
 
+def vec_dot(a: ArrayLike, b: ArrayLike) -> float:
+    """Dot product of two vectors, the products summed exactly then rounded once (math.fsum):
+    np.dot and np.linalg.norm of a vector go to BLAS, whose kernel (and so the last bit) depends on
+    the CPU; recordings must not."""
+    return math.fsum(x * y for x, y in zip(np.ravel(a).tolist(), np.ravel(b).tolist(), strict=True))
+
+
+def vec_norm(v: ArrayLike) -> float:
+    """Euclidean norm of a vector, the same on every CPU (see `vec_dot`)."""
+    return math.sqrt(vec_dot(v, v))
+
+
+def rotate_rows(v: ArrayLike, m: ArrayLike) -> Vec:
+    """v @ m for vector(s) v (..., 3) and a 3x3 matrix m, in a fixed order of IEEE operations:
+    numpy's `@` calls BLAS, whose result depends on the CPU (see `vec_dot`)."""
+    v = np.asarray(v, dtype=np.float64)
+    m = np.asarray(m, dtype=np.float64)
+    return v[..., 0, None] * m[0] + v[..., 1, None] * m[1] + v[..., 2, None] * m[2]
+
+
 def quat_normalize(q: ArrayLike) -> Vec:
     q = np.asarray(q, dtype=np.float64)
-    n = np.linalg.norm(q)
+    n = quat_norm(q)
     if not np.isfinite(n) or n == 0.0:
         raise ValueError(f"cannot normalise quaternion {q.tolist()}")
     return q / n
@@ -54,9 +79,9 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> Vec:
     Same order as AirSim's `euler_to_quaternion(roll, pitch, yaw)`; note the argument order
     (the official TravelUAV tools swap roll and pitch in one place: we do not).
     """
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    cr, sr = fdlibm.cos(roll / 2), fdlibm.sin(roll / 2)
+    cp, sp = fdlibm.cos(pitch / 2), fdlibm.sin(pitch / 2)
+    cy, sy = fdlibm.cos(yaw / 2), fdlibm.sin(yaw / 2)
     return np.array(
         [
             sr * cp * cy - cr * sp * sy,
@@ -70,9 +95,9 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> Vec:
 def euler_of(q: ArrayLike) -> tuple[float, float, float]:
     """(roll, pitch, yaw) radians of an (x, y, z, w) quaternion; inverse of `quat_from_euler`."""
     x, y, z, w = quat_normalize(q)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    roll = fdlibm.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = fdlibm.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = fdlibm.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return roll, pitch, yaw
 
 
@@ -83,7 +108,7 @@ def yaw_of(q: ArrayLike) -> float:
     if not math.isfinite(n) or n == 0.0:
         raise ValueError(f"cannot normalise quaternion {[x, y, z, w]}")
     x, y, z, w = x / n, y / n, z / n, w / n
-    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return fdlibm.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:
@@ -102,17 +127,17 @@ def quat_multiply(a: ArrayLike, b: ArrayLike) -> Vec:
 
 def body_to_world(q: ArrayLike, v: ArrayLike) -> Vec:
     """Rotate body-frame vector(s) v (..., 3) into the world frame."""
-    return np.asarray(v, dtype=np.float64) @ quat_to_matrix(q).T
+    return rotate_rows(v, quat_to_matrix(q).T)
 
 
 def world_to_body(q: ArrayLike, v: ArrayLike) -> Vec:
     """Rotate world-frame vector(s) v (..., 3) into the body frame of orientation q."""
-    return np.asarray(v, dtype=np.float64) @ quat_to_matrix(q)
+    return rotate_rows(v, quat_to_matrix(q))
 
 
 def world_to_heading(yaw: float, v: ArrayLike) -> Vec:
     """World vector(s) into the heading (yaw-only) frame of yaw: x forward level, y right level, z down."""
-    c, s = math.cos(yaw), math.sin(yaw)
+    c, s = fdlibm.cos(yaw), fdlibm.sin(yaw)
     v = np.asarray(v, dtype=np.float64)
     x = c * v[..., 0] + s * v[..., 1]
     y = -s * v[..., 0] + c * v[..., 1]
