@@ -587,7 +587,7 @@ def dagger(
     round_: Annotated[int, typer.Option("--round", min=0, help="The round's number (names its trajectories).")] = 1,
     control: Annotated[str, typer.Option("--control", help="paper or release, as `eval`.")] = "paper",
     decode: Annotated[Optional[str], typer.Option("--decode", help="Override the checkpoint's decoding rule: "
-                                                  "greedy, mode or median.")] = None,
+                                                  "greedy, mode, median or mean.")] = None,
     workers: WorkersOpt = min(2, _default_workers()),
     quiet: QuietOpt = False,
 ) -> None:
@@ -662,8 +662,8 @@ def eval_command(
     force: Annotated[bool, typer.Option("--force", help="Replace a policy folder holding results of another configuration.")] = False,
     max_steps: Annotated[int, typer.Option("--max-steps", min=1, help="Policy steps before an episode ends (the benchmark's 200).")] = 200,
     decode: Annotated[Optional[str], typer.Option("--decode", help="Override every checkpoint's decoding rule: greedy "
-                                                  "(digit by digit), mode (the most probable bin of each axis) or "
-                                                  "median (of each axis's distribution over its 99 bins).")] = None,
+                                                  "(digit by digit), or from each axis's distribution over its 99 "
+                                                  "bins: mode (most probable), median or mean (expected bin).")] = None,
     connect_timeout: Annotated[float, typer.Option("--connect-timeout", min=0.0, help="Seconds to wait for --airsim to answer.")] = 20.0,
     quiet: QuietOpt = False,
 ) -> None:

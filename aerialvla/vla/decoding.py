@@ -7,9 +7,10 @@ every output parses with `aerialvla.actions.parse_action_text`. Three rules (`DE
   last tokens. Allowed-token masks are cached per grammar state (position, whether a pending tens
   digit is 9, the LAND letters so far), so a step costs one forward pass (with the KV cache) and
   one table look-up per row.
-- mode, median: per axis, the model's exact distribution over the 99 bins (first digit times
+- mode, median, mean: per axis, the model's exact distribution over the 99 bins (first digit times
   second digit given the first, all ten first digits in one batched forward), then its most
-  probable bin or its median (the least expected absolute bin error). Greedy commits to the tens
+  probable bin, its median (the least expected absolute bin error) or its mean (the least
+  expected squared error). Greedy commits to the tens
   digit first, so an axis whose mass is spread over many moving bins loses to a peak at 0x.
 """
 
@@ -26,8 +27,8 @@ from transformers import PreTrainedTokenizerBase
 
 from aerialvla.actions import LAND_TEXT, N_BINS, action_text
 
-DECODE_RULES = ("greedy", "mode", "median")
-BIN_RULES = ("mode", "median")  # the rules that choose from each axis's exact bin distribution
+DECODE_RULES = ("greedy", "mode", "median", "mean")
+BIN_RULES = ("mode", "median", "mean")  # the rules that choose from each axis's exact bin distribution
 # The rule a new checkpoint is flown with (`TrainConfig.decode`); one whose training config has no
 # rule was trained and measured with greedy and keeps it.
 DEFAULT_DECODE = "median"
@@ -219,12 +220,16 @@ def greedy_actions(model: Any, prompts: Sequence[Sequence[int]], images: dict[st
 
 def choose_bins(probs: ArrayLike | torch.Tensor, rule: str) -> torch.Tensor:
     """The bin `rule` picks from distributions over the bins (the last axis): mode the most probable
-    (the lowest of a tie), median the lowest bin whose cumulative probability reaches 1/2."""
+    (the lowest of a tie), median the lowest bin whose cumulative probability reaches 1/2, mean the
+    expected bin rounded to the nearest (halves up): the least expected squared bin error."""
     p = torch.as_tensor(probs)
     if rule == "mode":
         return p.argmax(-1)
     if rule == "median":
         return (p.cumsum(-1) >= 0.5).int().argmax(-1)  # argmax returns the first of equal maxima
+    if rule == "mean":
+        bins = torch.arange(p.shape[-1], dtype=p.dtype, device=p.device)
+        return torch.floor((p * bins).sum(-1) / p.sum(-1) + 0.5).long()
     raise ValueError(f"rule must be one of {', '.join(BIN_RULES)}, got {rule!r}")
 
 

@@ -103,17 +103,24 @@ def _spread() -> np.ndarray:
     return p
 
 
-def test_mode_and_median_by_hand():
+def test_mode_median_and_mean_by_hand():
     p = _spread()
     # mode: bin 0 (0.3 > 0.7 / 31); median: 0.3 + 9 x 0.7/31 = 0.503 is the first cumulative >= 1/2 (bin 38)
     assert int(choose_bins(p, "mode")) == 0 and int(choose_bins(p, "median")) == 38
+    half = np.zeros(99)
+    half[[0, 42]] = [0.25, 0.75]  # expected bin 31.5 exactly (dyadic): a half rounds up
+    below = np.zeros(99)
+    below[[31, 32]] = [0.51, 0.49]  # expected bin 31.49: rounds down
+    assert int(choose_bins(half, "mean")) == 32 and int(choose_bins(below, "mean")) == 31
+    assert int(choose_bins(half, "median")) == 42 and int(choose_bins(half, "mode")) == 42
     tie = np.zeros(99)
     tie[[10, 70]] = 0.5
     assert int(choose_bins(tie, "mode")) == 10  # the lowest of equal maxima
     assert int(choose_bins(tie, "median")) == 10  # cumulative exactly 1/2 at bin 10
     batch = np.stack([p, tie, np.full(99, 1 / 99)])
     assert choose_bins(batch, "median").tolist() == [38, 10, 49] and choose_bins(batch, "mode").tolist() == [0, 10, 0]
-    with pytest.raises(ValueError, match="mode, median"):
+    assert choose_bins(batch, "mean").tolist()[1:] == [40, 49]
+    with pytest.raises(ValueError, match="mode, median, mean"):
         choose_bins(p, "greedy")
 
 
@@ -179,7 +186,7 @@ def test_every_rule_writes_valid_text_and_greedy_is_greedy_actions():
     every = sum(texts.values(), [])
     assert any(t.endswith("LAND") for t in every) and not all(t.endswith("LAND") for t in every)
     assert texts["median"] != texts["greedy"]  # the models are informative enough to tell the rules apart
-    with pytest.raises(ValueError, match=r"unknown decode rule 'beam'; known: greedy, mode, median"):
+    with pytest.raises(ValueError, match=r"unknown decode rule 'beam'; known: greedy, mode, median, mean"):
         decode_actions(model, prompts, images, g, tok.pad_token_id, "beam")
 
 
@@ -238,7 +245,7 @@ def test_checkpoint_policy_rule_override_and_describe(checkpoints):
         assert bins is not None
     assert load_policy(str(old), decode="median").describe()["decode"] == "median"
     assert load_checkpoint_policy(old, preset="paper", decode="greedy").describe()["decode"] == "greedy"
-    with pytest.raises(CheckpointError, match=r"^unknown decode rule 'beam'; known: greedy, mode, median$"):
+    with pytest.raises(CheckpointError, match=r"^unknown decode rule 'beam'; known: greedy, mode, median, mean$"):
         load_policy(str(new), decode="beam")
     assert load_policy("hint", decode="beam").name == "hint"  # baselines ignore the rule
 
