@@ -167,6 +167,7 @@ def _validate(cfg: Mapping[str, Any]) -> None:
     n = cfg["shards"]["frames_per_shard"]
     if not (isinstance(n, int) and n >= 1):
         raise ConfigError(f"shards.frames_per_shard must be a positive integer, got {n!r}")
-    w, h = cfg["ingest"]["image_size"]
-    if not (isinstance(w, int) and isinstance(h, int) and w > 0 and h > 0):
-        raise ConfigError(f"ingest.image_size must be [width, height] positive integers, got {[w, h]!r}")
+    size = cfg["ingest"]["image_size"]
+    if not (isinstance(size, (list, tuple)) and len(size) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
+        raise ConfigError(f"ingest.image_size must be [width, height] positive integers, got {size!r}")

@@ -229,6 +229,15 @@ def test_an_output_of_the_wrong_kind_exits_2_before_any_work(curated, tmp_path: 
     assert (tmp_path / "FILE").read_text() == "x"
 
 
+def test_eval_with_a_file_where_a_policy_folder_goes_exits_2_writing_nothing(curated, tmp_path: Path) -> None:
+    out = tmp_path / "eval"
+    out.mkdir()
+    (out / "hint").write_text("x")  # once: NotADirectoryError after `fixed`'s folder was written
+    r = invoke("eval", "--policy", "fixed", "--policy", "hint", "--source", curated["src"], "--out", out, "--quiet")
+    one_error_line(r, f"{out / 'hint'} is a file, not a folder")
+    assert [p.name for p in out.iterdir()] == ["hint"] and (out / "hint").read_text() == "x"
+
+
 def test_stage_before_its_upstream_exits_2_naming_it(curated, tmp_path: Path) -> None:
     r = invoke("stage", "mosaic", "--source", curated["src"], "--out", tmp_path / "fresh", "--config", curated["cfg"], "--quiet")
     one_error_line(r, "'mosaic'", "'ingest'")

@@ -82,3 +82,10 @@ def test_config_files(tmp_path) -> None:
         load_config_file(tmp_path / "bad.toml")
     with pytest.raises(ConfigError, match="cannot read"):
         load_config_file(tmp_path / "missing.toml")
+
+
+@pytest.mark.parametrize("size", [5, [1, 2, 3], [256], "256x256", [256, 0], [256.0, 256], [True, 256]])
+def test_an_image_size_of_another_shape_is_a_named_error(size) -> None:
+    with pytest.raises(ConfigError) as e:  # a number or a list of three once raised TypeError / ValueError
+        resolve({"ingest": {"image_size": size}})
+    assert str(e.value) == f"ingest.image_size must be [width, height] positive integers, got {size!r}"

@@ -60,6 +60,12 @@ class PolicyOutput:
 
     # ------------------------------------------------------------------ configuration
 
+    def check_folder(self) -> None:
+        """EvalOutputError when something other than a folder holds this policy's place in OUT."""
+        if self.root.exists() and not self.root.is_dir():
+            raise EvalOutputError(f"{self.root} is a file, not a folder: the evaluation writes policy "
+                                  f"{self.root.name}'s results there; move it away")
+
     def prepare(self, config: Mapping[str, Any], episodes: list[EpisodeSource], *, force: bool) -> str:
         """Check (or with `force` replace) what the folder holds, record `config`, write the
         sources' merged_data.json. Returns the config hash."""

@@ -298,6 +298,8 @@ def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list
     selection = [e.episode_id for e in episodes]
     code = eval_code_version()
     out = Path(out)
+    for _, policy in policies:  # before any policy's folder is written
+        PolicyOutput(out, policy.name).check_folder()
     prepared = []  # every policy's folder checked (and its config recorded) before anything flies
     for spec, policy in policies:
         describe = policy.describe()

@@ -16,6 +16,8 @@ from aerialvla.ranges import number_problem
 from aerialvla.vla.decoding import DECODE_RULES, DEFAULT_DECODE
 from pipeline.hashing import stable_hash
 
+IMAGE_SIZE = 224  # the mosaic's size: the compact towers read it as it is
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -89,6 +91,8 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value < least:
                 raise ConfigError(f"{name} must be at least {least}, got {value}")
+        if self.siglip_patch > IMAGE_SIZE:  # no patch would fit: a tower without image tokens
+            raise ConfigError(f"siglip_patch must be at most {IMAGE_SIZE} (the image's side), got {self.siglip_patch}")
         # the language model and the SigLIP tower split their width evenly across attention heads;
         # Llama's rotary embedding rotates pairs of a head's channels
         for width, heads, even in (("lm_hidden", "lm_heads", True), ("siglip_hidden", "siglip_heads", False)):

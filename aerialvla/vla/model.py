@@ -35,11 +35,10 @@ from transformers.modeling_outputs import BaseModelOutputWithPooling
 
 from aerialvla.errors import AerialVLAError
 from aerialvla.prompt import IMAGE_TOKEN
-from aerialvla.vla.config import TrainConfig
+from aerialvla.vla.config import IMAGE_SIZE, TrainConfig
 from aerialvla.vla.data import ImagePreprocessor
 from aerialvla.vla.tower import IMAGE_MEAN, IMAGE_STD, EfficientNetLiteTowerConfig
 
-IMAGE_SIZE = 224  # the mosaic's size: the compact towers read it as it is
 MAX_POSITIONS = 512
 PROJECTOR = "multi_modal_projector"
 LLAVA_TYPES = ("llava",)

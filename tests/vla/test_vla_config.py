@@ -47,6 +47,7 @@ def test_compact_defaults_and_integer_floats():
     ({"lm_heads": 5}, r"^lm_hidden \(192\) must be a multiple of lm_heads \(5\) with an even head size$"),
     ({"lm_heads": 64}, r"lm_hidden \(192\) must be a multiple of lm_heads \(64\)"),  # head size 3
     ({"siglip_heads": 5}, r"^siglip_hidden \(192\) must be a multiple of siglip_heads \(5\)$"),
+    ({"tower": "siglip", "siglip_patch": 225}, r"^siglip_patch must be at most 224 \(the image's side\), got 225$"),
 ])
 def test_bad_values_are_config_errors(overrides, message):
     with pytest.raises(ConfigError, match=message):
