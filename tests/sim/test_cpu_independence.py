@@ -1,4 +1,4 @@
-"""A recording is the same bytes on every x86-64 CPU (issue 14).
+"""A recording, and its curation, is the same bytes on every x86-64 CPU (issue 14).
 
 numpy picks its vector kernels when it is imported (NPY_DISABLE_CPU_FEATURES turns targets off),
 OpenBLAS picks its kernels by CPU at load (OPENBLAS_CORETYPE overrides it), OpenCV dispatches on its
@@ -53,30 +53,46 @@ CPU_VARIABLES = ("NPY_DISABLE_CPU_FEATURES", "NPY_ENABLE_CPU_FEATURES", "OPENBLA
                  "GLIBC_TUNABLES")
 
 
-def record(out: Path, env: dict[str, str]) -> dict:
-    """Record in a fresh interpreter that imports this checkout, with `env` as its only CPU settings."""
+def _child_env(env: dict[str, str]) -> dict[str, str]:
+    """This environment without any CPU setting, plus `env`, importing this checkout."""
     base = {k: v for k, v in os.environ.items() if k not in CPU_VARIABLES}
     path = [str(REPO), *filter(None, os.environ.get("PYTHONPATH", "").split(os.pathsep))]
-    env = {**base, **env, "PYTHONPATH": os.pathsep.join(path)}
-    done = subprocess.run([sys.executable, "-c", RECORD, str(out)], env=env, capture_output=True, text=True,
-                          timeout=300, check=False)
+    return {**base, **env, "PYTHONPATH": os.pathsep.join(path)}
+
+
+def record(out: Path, env: dict[str, str]) -> dict:
+    """Record in a fresh interpreter that imports this checkout, with `env` as its only CPU settings."""
+    done = subprocess.run([sys.executable, "-c", RECORD, str(out)], env=_child_env(env), capture_output=True,
+                          text=True, timeout=300, check=False)
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def curate(source: Path, out: Path, env: dict[str, str]) -> None:
+    """`aerialvla-data curate` of `source` in a fresh interpreter with `env` as its only CPU settings."""
+    done = subprocess.run([sys.executable, "-m", "aerialvla.cli", "curate", "--source", str(source), "--out", str(out),
+                           "--card-dir", str(out.parent / f"{out.name}-cards"), "--workers", "1", "--quiet"],
+                          env=_child_env(env), capture_output=True, text=True, timeout=300, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
 
 
 def tree(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
+def other_paths(targets: list[str]) -> dict[str, str]:
+    """numpy (its dispatch `targets` off), OpenBLAS, OpenCV and libm all on other code than this CPU's."""
+    return {"NPY_DISABLE_CPU_FEATURES": " ".join(targets), "OPENBLAS_CORETYPE": "Nehalem",
+            "OPENCV_CPU_DISABLE": OPENCV_OFF, "GLIBC_TUNABLES": GLIBC_NO_FMA}
+
+
 @pytest.mark.slow
-def test_a_recording_does_not_depend_on_the_vector_unit(tmp_path):
+def test_a_recording_and_its_curation_do_not_depend_on_the_vector_unit(tmp_path):
     native = record(tmp_path / "native", {})
     if not native["targets"]:
         pytest.skip("this CPU has none of numpy's dispatch targets above its baseline: "
                     "there is no other vector path to compare with")
-    other = record(tmp_path / "other", {"NPY_DISABLE_CPU_FEATURES": " ".join(native["targets"]),
-                                        "OPENBLAS_CORETYPE": "Nehalem", "OPENCV_CPU_DISABLE": OPENCV_OFF,
-                                        "GLIBC_TUNABLES": GLIBC_NO_FMA})
+    other = record(tmp_path / "other", other_paths(native["targets"]))
     assert other["targets"] == [], "NPY_DISABLE_CPU_FEATURES did not take numpy off its vector targets"
     assert other["opencv"] == [], "OPENCV_CPU_DISABLE did not take OpenCV off its dispatched code"
     assert native["written"] == other["written"] == 2
@@ -84,3 +100,10 @@ def test_a_recording_does_not_depend_on_the_vector_unit(tmp_path):
     assert a.keys() == b.keys() and sum(k.endswith(".png") for k in a) > 200
     differ = sorted(k for k in a if a[k] != b[k])
     assert not differ, f"{len(differ)} of {len(a)} files differ, e.g. {differ[:5]}"
+    # the curation of one recording (mosaic resize and JPEG, hints, geometry, shards) on both paths
+    curate(tmp_path / "native", tmp_path / "run-native", {})
+    curate(tmp_path / "native", tmp_path / "run-other", other_paths(native["targets"]))
+    a, b = tree(tmp_path / "run-native"), tree(tmp_path / "run-other")
+    assert a.keys() == b.keys() and sum(k.startswith("shards/") for k in a) == 2  # Parquet + MCAP of the one split
+    differ = sorted(k for k in a if a[k] != b[k])
+    assert not differ, f"{len(differ)} of {len(a)} curated files differ, e.g. {differ[:5]}"
