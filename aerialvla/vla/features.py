@@ -112,11 +112,11 @@ def _run_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess: I
     n = hi - lo
     meta_path = folder / "meta.json"
     chunks = [(c, folder / f"chunk-{c:05d}.npy") for c in range((n + CHUNK - 1) // CHUNK)]
-    if not compute:
-        if not meta_path.is_file() or json.loads(meta_path.read_text()) != meta or not all(p.is_file() for _, p in chunks):
-            raise FeatureCacheError(f"the features rank 0 cached in {folder} are not all there: every rank must see "
-                                    "the same OUT (and feature_cache) folder, on one filesystem")
-    elif not meta_path.is_file() or json.loads(meta_path.read_text()) != meta:
+    current = meta_path.is_file() and json.loads(meta_path.read_text()) == meta
+    if not compute and not (current and all(p.is_file() for _, p in chunks)):
+        raise FeatureCacheError(f"the features rank 0 cached in {folder} are not all there: every rank must see "
+                                "the same OUT (and feature_cache) folder, on one filesystem")
+    if not current:
         shutil.rmtree(folder, ignore_errors=True)
         write_json_atomic(meta_path, meta)
     todo = [(c, p) for c, p in chunks if not p.is_file()]
