@@ -124,6 +124,10 @@ def action_text(bins: ArrayLike, land: bool) -> str:
     return text + LAND_TEXT if land else text
 
 
+# The whole landing answer, "00 49 49 LAND": the zero action has these bins in every preset.
+LAND = action_text(zero_bins(PRESETS["paper"]), True)
+
+
 _ACTION_RE = re.compile(r"Action:(.*)$", re.S)
 
 

@@ -726,7 +726,7 @@ def eval_command(
     evaluation resumes. Exit 1 when an episode ended in error (simulator lost twice, policy raised)."""
     from aerialvla.eval.client import client_package, parse_address
     from aerialvla.eval.runner import evaluate
-    from aerialvla.policy import BASELINES, check_spec
+    from aerialvla.eval.registry import BASELINES, check_spec
 
     specs = list(policy) if policy else list(BASELINES) + (
         [str(DEFAULT_CHECKPOINT)] if DEFAULT_CHECKPOINT.is_dir() else [])

@@ -10,15 +10,14 @@ Privileged baselines (the expert) also get the pose, the target and the episode'
 fills those fields only for a policy whose `privileged` is True, so a learned policy cannot lean
 on them by accident.
 
-`load_policy(spec)` turns a command-line spec into a policy: `random[:seed]`, `fixed`, `hint`,
-`expert`, or a checkpoint folder written by training.
+The implementations import this interface and nothing here imports them: the factory that builds
+one from a command-line spec is `aerialvla.eval.registry.load_policy`.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -88,50 +87,3 @@ class Policy(ABC):
     def describe(self) -> dict[str, Any]:
         """What the evaluation report records about this policy (seeds, rates, checkpoint)."""
         return {"name": self.name, "privileged": self.privileged}
-
-
-BASELINES = ("random", "fixed", "hint", "expert")
-
-
-def check_spec(spec: str) -> None:
-    """Refuse a spec that names neither a baseline nor an existing folder: cheap, so a command can
-    check its specs before it records or flies anything."""
-    if spec.partition(":")[0] in BASELINES:
-        return
-    path = Path(spec)
-    if path.is_dir():
-        return
-    if path.exists():
-        raise CheckpointError(f"{spec} is a file, not a checkpoint folder")
-    if "/" in spec or spec.startswith("."):
-        raise CheckpointError(f"checkpoint folder {spec} does not exist")
-    raise PolicySpecError(f"unknown policy {spec!r}: give one of {', '.join(BASELINES)} (random:SEED for a seed) "
-                          "or a checkpoint folder written by `aerialvla-data train`")
-
-
-def check_decode(rule: str | None) -> None:
-    """A decoding rule override, refused when unknown whatever policies it would reach."""
-    if rule is None:
-        return
-    from aerialvla.vla.decoding import DECODE_RULES
-
-    if rule not in DECODE_RULES:
-        raise PolicySpecError(f"unknown decode rule {rule!r}; known: {', '.join(DECODE_RULES)}")
-
-
-def load_policy(spec: str, *, preset: str = "paper", **options: Any) -> Policy:
-    """`random[:seed]`, `fixed`, `hint`, `expert`, or a checkpoint folder.
-
-    `options` are passed to the baseline's constructor (for example the random baseline's
-    `land_rate`), except `decode`: a checkpoint's decode rule instead of its own (baselines write
-    their text directly and ignore it); a checkpoint carries the rest of its configuration."""
-    check_spec(spec)
-    name, _, arg = spec.partition(":")
-    decode = options.pop("decode", None)
-    if name in BASELINES:
-        from aerialvla.eval.baselines import make_baseline
-
-        return make_baseline(name, arg or None, preset=preset, **options)
-    from aerialvla.vla.checkpoint import load_checkpoint_policy
-
-    return load_checkpoint_policy(Path(spec), preset=preset, decode=decode)

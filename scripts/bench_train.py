@@ -158,7 +158,8 @@ def bench_training(run: Path, steps: int, tmp: Path) -> None:
 def bench_policy(run: Path, checkpoint: Path | None, tmp: Path, n: int) -> None:
     import pyarrow.parquet as pq
 
-    from aerialvla.policy import Observation, load_policy
+    from aerialvla.eval.registry import load_policy
+    from aerialvla.policy import Observation
     from aerialvla.vla.checkpoint import save_checkpoint
     from aerialvla.vla.config import resolve
     from aerialvla.vla.data import open_runs

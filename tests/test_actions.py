@@ -3,14 +3,14 @@ import math
 import numpy as np
 import pytest
 
-from aerialvla.actions import (PRESETS, action_text, body_offsets, dequantize, is_near_zero, is_terminal, parse_action_text,
-                               quantize, step_yaw_rate, zero_bins)
+from aerialvla.actions import (LAND, PRESETS, action_text, body_offsets, dequantize, is_near_zero, is_terminal,
+                               parse_action_text, quantize, step_yaw_rate, zero_bins)
 
 
 def test_zero_action_is_00_49_49_for_both_presets() -> None:
     for space in PRESETS.values():
         assert zero_bins(space) == (0, 49, 49)
-        assert action_text(zero_bins(space), land=True) == "00 49 49 LAND"
+        assert action_text(zero_bins(space), land=True) == "00 49 49 LAND" == LAND
 
 
 def test_truncating_quantizer_exact_values() -> None:

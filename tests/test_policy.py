@@ -1,8 +1,11 @@
 import pytest
 
-from aerialvla.policy import CheckpointError, Observation, PolicySpecError, load_policy
+from aerialvla.eval.registry import load_policy
+from aerialvla.policy import CheckpointError, Observation, PolicySpecError
 from aerialvla.mosaic import mosaic_jpeg
 import numpy as np
+
+from pipeline.hashing import source_closure
 
 
 def test_unknown_spec_and_a_file_are_refused_with_named_errors(tmp_path):
@@ -22,3 +25,9 @@ def test_observation_decodes_the_shard_jpeg():
     rgb = obs.image_rgb()
     assert rgb.shape == (224, 224, 3)
     assert (rgb[:100, :, 0] > 240).all() and (rgb[124:, :, 2] > 240).all()  # red over blue, RGB order
+
+
+def test_the_interface_imports_no_policy_implementation():
+    # the implementations import the interface: the other way round would be an import cycle
+    closure = source_closure("aerialvla.policy", ("aerialvla", "pipeline"))
+    assert not [m for m in closure if m.startswith(("aerialvla.eval", "aerialvla.vla"))], sorted(closure)

@@ -3,5 +3,5 @@ benchmark does (NE, SR, OSR, SPL), writing results in the benchmark's own layout
 
 episodes (what is flown) -> client (public AirSim RPC) -> control (the two control modes) ->
 loop (one episode) -> runner (workers, resume, faults) -> results / metrics / report / rrd;
-baselines and expert are the policies `aerialvla.policy.load_policy` builds by name.
+registry (`load_policy`) builds the policies a spec names: baselines, expert, or a checkpoint.
 """

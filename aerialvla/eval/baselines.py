@@ -22,10 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from aerialvla.actions import PRESETS, action_text, preset as action_space, quantize, zero_bins
+from aerialvla.actions import LAND, action_text, preset as action_space, quantize
 from aerialvla.policy import Episode, Observation, Policy, PolicySpecError
 
-LAND = action_text(zero_bins(PRESETS["paper"]), True)  # "00 49 49 LAND": the zero action has these bins in every preset
 # The paper's corpus: 420k image frames from 7,922 trajectories, one LAND frame each (paper preset).
 FRAMES_PER_TRAJECTORY = 420_000 / 7_922
 FIXED_BINS = (58, 44, 49)

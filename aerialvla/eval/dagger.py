@@ -42,10 +42,11 @@ from aerialvla.eval.control import SAMPLES_PER_STEP, execute
 from aerialvla.eval.episodes import EpisodeSource, select_episodes
 from aerialvla.eval.expert import ExpertPolicy
 from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, LoopSettings, policy_episode
+from aerialvla.eval.registry import check_decode, check_spec, load_policy
 from aerialvla.eval.servers import EmbeddedServer
 from aerialvla.hints import hint_at
 from aerialvla.mosaic import mosaic_jpeg
-from aerialvla.policy import Observation, Policy, check_decode, load_policy
+from aerialvla.policy import Observation, Policy
 from aerialvla.prompt import build_prompt
 from aerialvla.traveluav import decode_png
 from pipeline.atomic import write_json_atomic
@@ -416,8 +417,6 @@ def collect(policy: str, out: Path, *, source: Path, settings_args: dict[str, An
             episodes: int | None = None, workers: int = 2, progress: bool = True, decode: str | None = None) -> RoundReport:
     """One DAgger round: fly `policy` on `source`'s training episodes (at most `episodes` per map,
     of `maps` when given) and record every flight with the expert's labels into `out`."""
-    from aerialvla.policy import check_spec
-
     check_spec(policy)
     check_decode(decode)
     settings = RoundSettings(parent=parent_hash(policy), policy=str(policy), source=str(source), decode=decode,

@@ -26,8 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from aerialvla.actions import action_text, preset as action_space, quantize
-from aerialvla.eval.baselines import LAND
+from aerialvla.actions import LAND, action_text, preset as action_space, quantize
 from aerialvla.geometry import world_to_heading, wrap_angle, yaw_of
 from aerialvla.policy import Episode, Observation, Policy, PolicySpecError
 from aerialvla.sim.catalogue import object_from_asset

@@ -34,9 +34,10 @@ from aerialvla.eval import client as sim_client
 from aerialvla.eval.episodes import SPLIT_LABELS, EpisodeSource, land_rate, select_episodes
 from aerialvla.eval.loop import Flight, LoopSettings, fly
 from aerialvla.eval.metrics import navigation_error, policy_metrics, spl_score
+from aerialvla.eval.registry import BASELINES, check_decode, load_policy
 from aerialvla.eval.results import PolicyOutput, folder_name
 from aerialvla.eval.servers import EmbeddedServer
-from aerialvla.policy import BASELINES, Policy, PolicySpecError, check_decode, load_policy
+from aerialvla.policy import Policy, PolicySpecError
 from aerialvla.trajectory import path_length
 from pipeline.atomic import write_json_atomic, write_parquet_atomic
 from pipeline.hashing import source_fingerprint, stable_hash

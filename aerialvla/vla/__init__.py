@@ -11,6 +11,6 @@
 - `decoding`: constrained decoding (every output parses) with a KV cache: greedy digits, or the mode or median of each axis's exact distribution over its 99 bins.
 - `validation`: held-out figures (per-axis accuracy against the majority class, LAND, hint use).
 - `training`: the training loop with exact resume.
-- `checkpoint`: the checkpoint folder and the policy behind `aerialvla.policy.load_policy(DIR)`.
+- `checkpoint`: the checkpoint folder and the policy behind `aerialvla.eval.registry.load_policy(DIR)`.
 - `card`: the training card.
 """

@@ -1,4 +1,4 @@
-"""The checkpoint folder training writes, and the policy `aerialvla.policy.load_policy(DIR)` flies.
+"""The checkpoint folder training writes, and the policy `aerialvla.eval.registry.load_policy(DIR)` flies.
 
 A checkpoint folder holds:
 - compact: `config.json` + `model.safetensors` (`LlavaForConditionalGeneration.save_pretrained`;

@@ -4,8 +4,9 @@ import pytest
 
 from aerialvla.actions import parse_action_text
 from aerialvla.eval.baselines import FIXED_BINS, default_land_rate, make_baseline
+from aerialvla.eval.registry import load_policy
 from aerialvla.eval.runner import spec_options
-from aerialvla.policy import CheckpointError, Episode, Observation, PolicySpecError, load_policy
+from aerialvla.policy import CheckpointError, Episode, Observation, PolicySpecError
 
 
 def episode(seed: int = 7, **privileged) -> Episode:

@@ -15,7 +15,8 @@ from safetensors.torch import save_file
 from typer.testing import CliRunner
 
 from aerialvla.cli import app
-from aerialvla.policy import CheckpointError, load_policy
+from aerialvla.eval.registry import load_policy
+from aerialvla.policy import CheckpointError
 
 WIDE = {"COLUMNS": "250", "TERM": "dumb", "NO_COLOR": "1"}
 

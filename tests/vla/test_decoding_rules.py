@@ -10,10 +10,11 @@ from transformers import PreTrainedTokenizerFast
 
 from aerialvla.actions import action_text, parse_action_text
 from aerialvla.errors import ConfigError
+from aerialvla.eval.registry import load_policy
 from aerialvla.eval.runner import spec_options
 from aerialvla.hints import HINTS
 from aerialvla.mosaic import mosaic_jpeg
-from aerialvla.policy import CheckpointError, Observation, load_policy
+from aerialvla.policy import CheckpointError, Observation
 from aerialvla.prompt import build_prompt
 from aerialvla.vla.checkpoint import load_checkpoint_policy, save_checkpoint
 from aerialvla.vla.config import resolve

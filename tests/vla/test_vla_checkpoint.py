@@ -6,7 +6,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from aerialvla.actions import action_text, parse_action_text
-from aerialvla.policy import CheckpointError, Observation, load_policy
+from aerialvla.eval.registry import load_policy
+from aerialvla.policy import CheckpointError, Observation
 from aerialvla.vla.checkpoint import load_checkpoint_policy, load_model, read_meta
 from aerialvla.vla.data import open_runs
 from aerialvla.vla.decoding import ActionGrammar, decode_actions

@@ -49,7 +49,7 @@ def test_base_run_trains_saves_the_adapter_and_flies_merged(tiny_base, tiny_run,
 
     from peft import PeftModel
 
-    from aerialvla.policy import load_policy
+    from aerialvla.eval.registry import load_policy
 
     policy = load_policy(str(ckpt))
     merged = policy.model
