@@ -44,7 +44,7 @@ def _executor(kind: str, workers: int, temp_dir: str):
 
     if kind == "local":
         return ProcessExecutor(workers, preload=stage_modules(all_stages()))
-    from pipeline.ray_executor import RayExecutor
+    from pipeline.executors.ray import RayExecutor
 
     return RayExecutor(workers=workers, temp_dir=temp_dir)
 

@@ -27,7 +27,7 @@ class SharedRoot:
 @pytest.fixture(scope="session")
 def ray_cluster() -> Iterator[SharedRoot]:
     pytest.importorskip("ray")
-    from pipeline.ray_executor import ROOT_ENV, RayExecutor
+    from pipeline.executors.ray import ROOT_ENV, RayExecutor
 
     tests = Path(__file__).resolve().parent
     temp = tempfile.mkdtemp(prefix="avray-", dir="/tmp")

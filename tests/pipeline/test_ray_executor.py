@@ -29,7 +29,7 @@ from pipeline.runner import TaskFailedError
 from pipeline.stage import RunContext
 
 pytest.importorskip("ray")
-from pipeline.ray_executor import RayExecutor  # noqa: E402 - only with Ray installed
+from pipeline.executors.ray import RayExecutor  # noqa: E402 - only with Ray installed
 
 pytestmark = [pytest.mark.ray, pytest.mark.usefixtures("ray_cluster")]
 

@@ -36,9 +36,9 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-import ray
+import ray  # the Ray package, not this module: imports are absolute
 
-from pipeline.executors import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_RETRIES, Executor, ExecutorError, JobError
+from pipeline.executors.base import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_RETRIES, Executor, ExecutorError, JobError
 from pipeline.stage import RunContext
 
 # The name Ray gives the tasks (the dashboard's, and the worker's process title while it runs one:
