@@ -26,7 +26,8 @@ from aerialvla.config import check_dataset_name, config_image_step_s
 from aerialvla.geofilter import FilterParams
 from aerialvla.hints import HINTS
 from aerialvla.run_manifest import RunManifest, read_run_table
-from aerialvla.shard_schema import SHARD_SCHEMA
+from aerialvla.shard_row import COLUMNS, Column
+from aerialvla.shard_schema import arrow_schema
 from pipeline.atomic import write_bytes_atomic
 from pipeline.run import LEDGER_FILE
 
@@ -41,29 +42,6 @@ _SIZE_BUCKETS = (
     (100_000_000, "10M<n<100M"),
     (1_000_000_000, "100M<n<1B"),
 )
-_FIELD_NOTES = {
-    "traj_id": "`<map>/<uuid>`",
-    "frame": "log tick (0.1 s each)",
-    "frame_index": "0-based index among the trajectory's image frames",
-    "timestamp_s": "frame tick * 0.1 s",
-    "image": "RGB mosaic, JPEG: front view on top, down view below (seam at the middle row)",
-    "prompt": "full prompt up to and including \"Action: \"",
-    "hint": "fuzzy directional hint (\"\" when the target is overhead)",
-    "description": "object description",
-    "bearing_deg": "target bearing in the body frame, degrees, positive right",
-    "action_dx": "forward displacement over one image step (heading frame), m",
-    "action_dz": "vertical displacement, m (NED: positive down)",
-    "action_dpsi": "yaw change, rad",
-    "bin_dx": "bin 0..98", "bin_dz": "bin 0..98", "bin_dpsi": "bin 0..98",
-    "action_text": "target text, e.g. \"76 58 54\" or \"00 49 49 LAND\"",
-    "land": "terminal frame (LAND)",
-    "evasion": "kept by the geometry filter as an evasion",
-    "difficulty": "easy (ground-truth path <= 250 m) or hard",
-    "position": "NED world position, m",
-    "orientation": "quaternion (x, y, z, w)",
-    "yaw": "rad, positive turns right",
-    "target": "NED world position of the target, m",
-}
 _COLOURS = {"passed": "#2ca02c", "quarantined": "#7f7f7f", "evasion": "#ff7f0e", "dropped": "#d62728"}
 
 
@@ -241,10 +219,19 @@ def _front_matter(run: _Run) -> str:
         lines.append(f"  - split: {json.dumps(split)}")
         lines += _yaml_list("path", _shard_paths(m, split, "parquet"), indent="    ")
     # the shards' columns as `datasets` features, so that load_dataset(RUN) decodes `image` as an Image
-    lines += ["dataset_info:", '  config_name: "default"', "  features:",
-              *card_features_yaml(SHARD_SCHEMA, image_columns={"image"}, indent="  ")]
+    lines += ["dataset_info:", '  config_name: "default"', "  features:", *shard_features_yaml(indent="  ")]
     lines.append("---")
     return "\n".join(lines)
+
+
+def shard_features_yaml(columns: Sequence[Column] = COLUMNS, indent: str = "") -> list[str]:
+    """The shards' columns as `datasets` features, the JPEG column as an Image."""
+    return card_features_yaml(arrow_schema(columns), image_columns={c.name for c in columns if c.image}, indent=indent)
+
+
+def shard_fields(columns: Sequence[Column] = COLUMNS) -> list[tuple[str, str, str]]:
+    """The card's table of a shard row's fields: name, Arrow type, meaning."""
+    return [(f"`{c.name}`", f"`{c.arrow}`", c.meaning) for c in columns]
 
 
 def _title(m: RunManifest) -> str:
@@ -378,8 +365,7 @@ def _composition(run: _Run, contributing: pl.DataFrame) -> str:
              _table(("status", "reason", "trajectories"),
                     [(r["status"], r["reason"] or "", r["len"]) for r in fates.iter_rows(named=True)])]
     text += ["Fields of a Parquet shard row (one per kept frame):",
-             _table(("field", "type", "meaning"),
-                    [(f"`{f.name}`", f"`{f.type}`", _FIELD_NOTES.get(f.name, "")) for f in SHARD_SCHEMA])]
+             _table(("field", "type", "meaning"), shard_fields())]
     return "\n\n".join(text)
 
 

@@ -16,7 +16,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from aerialvla.errors import FrameIndexError, ShardFormatError
-from aerialvla.mcap_io import LABEL_COLUMNS, LABELS_TOPIC, iter_mcap_labels, labels_from_row, read_mcap_frame, read_mcap_summary
+from aerialvla.mcap_io import LABELS_TOPIC, iter_mcap_labels, read_mcap_frame, read_mcap_summary
+from aerialvla.mcap_labels import LABEL_COLUMNS, labels_from_row
 from aerialvla.shard_schema import METADATA_KEY
 from pipeline.atomic import write_bytes_atomic
 

@@ -3,9 +3,9 @@
 Layout (shard schema version 2): trajectories follow one another on the shard's time axis, a 1 s
 gap between them; each kept frame is three messages with the same time: the mosaic
 (foxglove.CompressedImage), the pose (foxglove.PoseInFrame), both protobuf, and the labels (JSON
-with a jsonschema schema). log_time and publish_time are both that shard time, so both increase
-across the whole shard (`rerun mcap check` finds nothing to report); the frame's time within its
-trajectory is the labels' `timestamp_s`. The protobuf header timestamps carry the same shard time.
+with a jsonschema schema, both derived from the shard row: `mcap_labels`). log_time and
+publish_time are both that shard time, so both increase across the whole shard (`rerun mcap check`
+finds nothing to report); the frame's time within its trajectory is the labels' `timestamp_s`. The protobuf header timestamps carry the same shard time.
 One metadata record per trajectory, named `trajectory/<traj_id>`, gives its start on the shard
 timeline and its frame count. The message sequence number is the row index in the shard. Nothing
 here reads the clock or draws random ids, so identical rows give identical bytes.
@@ -39,78 +39,18 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from aerialvla import __version__
 from aerialvla.errors import FrameIndexError, ShardFormatError
+from aerialvla.mcap_labels import LABELS_JSON_SCHEMA, LABELS_SCHEMA_NAME, labels_from_row
 
 MOSAIC_TOPIC = "/camera/mosaic"
 POSE_TOPIC = "/uav/pose"
 LABELS_TOPIC = "/labels"
-LABELS_SCHEMA_NAME = "aerialvla.FrameLabels"
 CHUNK_SIZE = 1024 * 1024
 TRAJECTORY_GAP_NS = 1_000_000_000
 TRAJECTORY_RECORD = "trajectory/"  # + traj_id: one metadata record per trajectory
 LIBRARY = f"aerialvla-data/{__version__} {LIBRARY_IDENTIFIER}"
 
-# Parquet shard columns that make up the /labels message (labels_from_row reads exactly these).
-LABEL_COLUMNS = (
-    "traj_id", "frame", "frame_index", "timestamp_s", "prompt", "hint", "description", "bearing_deg",
-    "action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi",
-    "action_text", "land", "evasion", "split", "difficulty",
-)
-
-_NUMBER_TRIPLE = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3}
-_INTEGER_TRIPLE = {"type": "array", "items": {"type": "integer"}, "minItems": 3, "maxItems": 3}
-LABELS_JSON_SCHEMA: dict[str, Any] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": LABELS_SCHEMA_NAME,
-    "description": "AerialVLA labels of one mosaic frame; action = (dx m, dz m NED down, dpsi rad) to the next image "
-                   "frame, in the heading (yaw-only) frame.",
-    "type": "object",
-    "properties": {
-        "traj_id": {"type": "string", "description": "<Map>/<uuid>"},
-        "frame": {"type": "integer", "description": "log tick"},
-        "frame_index": {"type": "integer", "description": "0-based index among the trajectory's image frames"},
-        "timestamp_s": {"type": "number", "description": "the frame's time in its trajectory (log tick * log period)"},
-        "prompt": {"type": "string"},
-        "hint": {"type": "string"},
-        "description": {"type": "string"},
-        "bearing_deg": {"type": ["number", "null"], "description": "null when the target is overhead (no hint)"},
-        "action": _NUMBER_TRIPLE,
-        "bins": _INTEGER_TRIPLE,
-        "action_text": {"type": "string"},
-        "land": {"type": "boolean"},
-        "evasion": {"type": "boolean"},
-        "split": {"type": "string"},
-        "difficulty": {"type": "string", "enum": ["easy", "hard"]},
-    },
-    "required": [
-        "traj_id", "frame", "frame_index", "timestamp_s", "prompt", "hint", "description", "bearing_deg",
-        "action", "bins", "action_text", "land", "evasion", "split", "difficulty",
-    ],
-    "additionalProperties": False,
-}
-
 # Errors a damaged file raises from inside mcap, zstandard, protobuf or json decoding.
 _READ_ERRORS = (McapError, struct.error, zstandard.ZstdError, DecodeError, EOFError, KeyError, ValueError)
-
-
-def labels_from_row(row: Mapping[str, Any]) -> dict[str, Any]:
-    """The /labels record of a Parquet shard row (plain Python types, fixed key order)."""
-    return {
-        "traj_id": str(row["traj_id"]),
-        "frame": int(row["frame"]),
-        "frame_index": int(row["frame_index"]),
-        "timestamp_s": float(row["timestamp_s"]),
-        "prompt": str(row["prompt"]),
-        "hint": str(row["hint"]),
-        "description": str(row["description"]),
-        "bearing_deg": None if row["bearing_deg"] is None else float(row["bearing_deg"]),
-        "action": [float(row["action_dx"]), float(row["action_dz"]), float(row["action_dpsi"])],
-        "bins": [int(row["bin_dx"]), int(row["bin_dz"]), int(row["bin_dpsi"])],
-        "action_text": str(row["action_text"]),
-        "land": bool(row["land"]),
-        "evasion": bool(row["evasion"]),
-        "split": str(row["split"]),
-        "difficulty": str(row["difficulty"]),
-    }
 
 
 def metadata_strings(metadata: Mapping[str, Any]) -> dict[str, str]:

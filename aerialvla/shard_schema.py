@@ -1,5 +1,6 @@
 """The shard contract: the Parquet schema (one row per kept frame: the format users load without
-this tool) and the metadata every shard carries (Parquet key `aerialvla`, MCAP record `aerialvla`).
+this tool; its columns are `shard_row.COLUMNS`) and the metadata every shard carries (Parquet key
+`aerialvla`, MCAP record `aerialvla`).
 
 Schema version 2: MCAP shards name their per-trajectory metadata records `trajectory/<traj_id>`,
 their log and publish times both follow the shard's timeline, and their labels carry
@@ -8,24 +9,22 @@ their log and publish times both follow the shard's timeline, and their labels c
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import pyarrow as pa
 
+from aerialvla.shard_row import COLUMNS, Column
+
 SCHEMA_VERSION = 2
 METADATA_KEY = b"aerialvla"
 
-SHARD_SCHEMA = pa.schema([
-    ("traj_id", pa.string()), ("map", pa.string()), ("uuid", pa.string()), ("frame", pa.int64()),
-    ("frame_index", pa.int32()), ("timestamp_s", pa.float64()), ("image", pa.binary()), ("prompt", pa.string()),
-    ("hint", pa.string()), ("description", pa.string()), ("bearing_deg", pa.float64()),
-    ("action_dx", pa.float64()), ("action_dz", pa.float64()), ("action_dpsi", pa.float64()),
-    ("bin_dx", pa.int16()), ("bin_dz", pa.int16()), ("bin_dpsi", pa.int16()), ("action_text", pa.string()),
-    ("land", pa.bool_()), ("evasion", pa.bool_()), ("split", pa.string()), ("difficulty", pa.string()),
-    ("position", pa.list_(pa.float64(), 3)), ("orientation", pa.list_(pa.float64(), 4)), ("yaw", pa.float64()),
-    ("target", pa.list_(pa.float64(), 3)),
-])
+
+def arrow_schema(columns: Sequence[Column] = COLUMNS) -> pa.Schema:
+    return pa.schema([(c.name, c.arrow) for c in columns])
+
+
+SHARD_SCHEMA = arrow_schema()
 
 
 def content_config(config: Mapping[str, Any]) -> dict[str, Any]:

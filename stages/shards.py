@@ -8,7 +8,7 @@ rows (plus one trajectory's parts) in memory, and their bytes do not depend on t
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +16,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from aerialvla.shard_row import COLUMNS, Column
 from aerialvla.shard_schema import METADATA_KEY, SHARD_SCHEMA, content_config, shard_metadata
 from pipeline.atomic import write_atomic
 from pipeline.hashing import file_record, stable_hash, task_id
@@ -23,7 +24,7 @@ from pipeline import parts
 from pipeline.parts import part_sha256
 from pipeline.stage import KEPT, RunContext, Task, TaskResult
 from stages import STAGE_ORDER
-from stages.common import CurationStage
+from stages.common import KEY, CurationStage
 from stages.sources import plan_sources
 
 READS = STAGE_ORDER[: STAGE_ORDER.index("shards")]  # every per-trajectory stage before this one
@@ -33,34 +34,32 @@ def shard_name(index: int) -> str:
     return f"shard-{index:05d}"
 
 
-# columns each stage contributes to a shard row
-_FROM = {
-    "binning": ["action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi", "action_text", "land"],
-    "ingest": ["map", "uuid", "frame_index", "timestamp_s", "description", "split", "difficulty", "px", "py", "pz",
-               "qx", "qy", "qz", "qw", "yaw", "target_x", "target_y", "target_z"],
-    "mosaic": ["mosaic"],
-    "hints": ["prompt", "hint", "bearing_deg"],
-    "geofilter": ["evasion"],
-}
+def stage_columns(columns: Sequence[Column] = COLUMNS) -> dict[str, list[str]]:
+    """stage -> the columns of its part that shard rows are made of (the record key aside)."""
+    wanted: dict[str, list[str]] = {}
+    for c in columns:
+        if c.name not in KEY:
+            wanted.setdefault(c.stage, []).extend(c.part_columns)
+    return wanted
+
+
+def _shard_column(c: Column) -> pl.Expr:
+    if len(c.part_columns) > 1:
+        return pl.concat_list(*c.part_columns).alias(c.name)
+    return pl.col(c.part_columns[0]).alias(c.name)
 
 
 def load_rows(ctx: RunContext, segments: list[list[Any]]) -> pl.DataFrame:
     """The shard's rows: each [task id, traj_id, frames] segment's frames, in segment then frame
     order, joined across the stages' parts into shard columns (one read per stage for the shard)."""
-    on = ["traj_id", "frame"]
+    on = list(KEY)
     tids = [tid for tid, _, _ in segments]
     df = pl.DataFrame({"traj_id": [key for _, key, frames in segments for _ in frames],
                        "frame": [f for _, _, frames in segments for f in frames]},
                       schema={"traj_id": pl.String, "frame": pl.Int64}).with_row_index("_row")
-    for stage, cols in _FROM.items():
+    for stage, cols in stage_columns().items():
         df = df.join(parts.read_parts(ctx.out_dir, stage, tids, [*on, *cols]), on=on, how="left")
-    return df.sort("_row").select(
-        "traj_id", "map", "uuid", "frame", "frame_index", "timestamp_s", pl.col("mosaic").alias("image"), "prompt", "hint",
-        "description", "bearing_deg", "action_dx", "action_dz", "action_dpsi", "bin_dx", "bin_dz", "bin_dpsi", "action_text",
-        "land", pl.col("evasion").fill_null(False), "split", "difficulty",
-        pl.concat_list("px", "py", "pz").alias("position"), pl.concat_list("qx", "qy", "qz", "qw").alias("orientation"), "yaw",
-        pl.concat_list("target_x", "target_y", "target_z").alias("target"),
-    )
+    return df.sort("_row").select(*(_shard_column(c) for c in COLUMNS))
 
 
 class ShardsStage(CurationStage):
@@ -163,7 +162,6 @@ def _write_parquet(table: pa.Table, path: Path, meta: Mapping[str, Any]) -> None
     schema = table.schema.with_metadata({METADATA_KEY: json.dumps(meta, sort_keys=True).encode()})
     # Row groups of ~256 frames: a reader can fetch one frame without reading the whole shard.
     # zstd for every column but the JPEG images, which do not compress (it would only cost time).
-    codecs = {f.name: "none" if f.name == "image" else "zstd" for f in table.schema}
+    codecs = {c.name: "none" if c.image else "zstd" for c in COLUMNS}
     pq.write_table(table.replace_schema_metadata(schema.metadata), path, compression=codecs, row_group_size=256,
-                   write_page_checksum=True,
-                   use_dictionary=["traj_id", "map", "uuid", "hint", "split", "difficulty", "description", "prompt"])
+                   write_page_checksum=True, use_dictionary=[c.name for c in COLUMNS if c.dictionary])

@@ -8,8 +8,10 @@ import pyarrow as pa
 import pytest
 import yaml
 
-from aerialvla.export.lerobot import IMAGE_KEY, features
-from aerialvla.hf_features import card_features_yaml, feature_json, parquet_metadata
+from aerialvla.datacard import shard_features_yaml
+from aerialvla.export.lerobot import features
+from aerialvla.hf_features import feature_json, parquet_metadata
+from aerialvla.shard_row import LEROBOT_IMAGE
 from aerialvla.shard_schema import SHARD_SCHEMA
 
 datasets = pytest.importorskip("datasets")
@@ -28,7 +30,7 @@ SHARDS = Features({
 
 
 def test_card_yaml_reads_back_as_the_shard_features() -> None:
-    lines = card_features_yaml(SHARD_SCHEMA, image_columns={"image"})
+    lines = shard_features_yaml()
     info = datasets.DatasetInfo._from_yaml_dict({"features": yaml.safe_load("\n".join(lines))})
     assert info.features == SHARDS
     assert list(info.features) == SHARD_SCHEMA.names
@@ -36,9 +38,9 @@ def test_card_yaml_reads_back_as_the_shard_features() -> None:
 
 def test_parquet_metadata_is_what_datasets_writes() -> None:
     schema = pa.schema([(f.key, f.arrow) for f in features(224)])
-    meta = json.loads(parquet_metadata(schema, image_columns={IMAGE_KEY})[b"huggingface"])
+    meta = json.loads(parquet_metadata(schema, image_columns={LEROBOT_IMAGE.key})[b"huggingface"])
     expected = Features({
-        IMAGE_KEY: Image(), "observation.state": List(Value("float32"), length=4),
+        LEROBOT_IMAGE.key: Image(), "observation.state": List(Value("float32"), length=4),
         "action": List(Value("float32"), length=3), "label.bins": List(Value("int64"), length=3),
         "label.text": Value("string"), "label.land": Value("bool"), "label.evasion": Value("bool"),
         "source.frame": Value("int64"), "timestamp": Value("float32"), "frame_index": Value("int64"),

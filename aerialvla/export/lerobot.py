@@ -34,17 +34,16 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from aerialvla import __version__
-from aerialvla.actions import AXES
 from aerialvla.errors import ExportError, ShardFormatError
 from aerialvla.export.source import RunSource, iter_trajectories, open_run
 from aerialvla.export.stats import STAT_KEYS, PixelHistogram, to_json, vector_stats
 from aerialvla.hf_features import parquet_metadata
 from aerialvla.prompt import build_prompt, task_text
+from aerialvla.shard_row import COLUMNS, Column, LeRobotFeature
 from pipeline.atomic import publish_folder
 
 CODEBASE_VERSION = "v3.0"
 ROBOT_TYPE = "multirotor"
-IMAGE_KEY = "observation.images.mosaic"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 CHUNKS_SIZE = 1000  # LeRobot's default: files per chunk folder
@@ -64,6 +63,7 @@ class Feature:
     names: list[str] | None
     arrow: pa.DataType
     meaning: str
+    columns: tuple[str, ...] = ()  # the shard columns it is made of, in order (none: LeRobot's bookkeeping)
 
     @property
     def has_stats(self) -> bool:
@@ -73,30 +73,50 @@ class Feature:
         return {"dtype": self.dtype, "shape": list(self.shape), "names": self.names}
 
 
-def _vector(dtype: pa.DataType, n: int) -> pa.DataType:
-    return pa.list_(dtype, n)
+_ARROW = {"float32": pa.float32(), "int64": pa.int64(), "bool": pa.bool_(), "string": pa.string()}
+_NUMPY = {"float32": np.float32, "int64": np.int64, "bool": np.bool_}
+# LeRobot lists observations, then the action, then the rest; table order within each group
+_GROUPS = ("observation.", "action", "label.", "source.")
+_BOOKKEEPING = (
+    Feature("timestamp", "float32", (1,), None, pa.float32(), "frame_index / fps, s"),
+    Feature("frame_index", "int64", (1,), None, pa.int64(), "0..n-1 within the episode"),
+    Feature("episode_index", "int64", (1,), None, pa.int64(), "0..episodes-1, one episode per trajectory"),
+    Feature("index", "int64", (1,), None, pa.int64(), "0..frames-1 over the dataset"),
+    Feature("task_index", "int64", (1,), None, pa.int64(), "row of meta/tasks.parquet"),
+)
 
 
-def features(mosaic_size: int) -> tuple[Feature, ...]:
-    """Every column of a data file, in order (LeRobot's five bookkeeping features last)."""
-    return (
-        Feature(IMAGE_KEY, "image", (mosaic_size, mosaic_size, 3), ["height", "width", "channels"], IMAGE_TYPE,
-                "RGB mosaic as the shards hold it (JPEG): front view on top, down view below"),
-        Feature("observation.state", "float32", (4,), ["x", "y", "z", "yaw"], _vector(pa.float32(), 4),
-                "NED world position (m) and yaw (rad, positive turns right)"),
-        Feature("action", "float32", (3,), list(AXES), _vector(pa.float32(), 3),
-                "body-frame offset to the next image frame: forward m, vertical m (positive down), yaw change rad"),
-        Feature("label.bins", "int64", (3,), list(AXES), _vector(pa.int64(), 3), "the action's bins, 0..98 per axis"),
-        Feature("label.text", "string", (1,), None, pa.string(), 'the action text, e.g. "76 58 54" or "00 49 49 LAND"'),
-        Feature("label.land", "bool", (1,), None, pa.bool_(), "terminal frame (LAND)"),
-        Feature("label.evasion", "bool", (1,), None, pa.bool_(), "kept by the geometry filter as an evasion"),
-        Feature("source.frame", "int64", (1,), None, pa.int64(), "log tick of the source frame (0.1 s each)"),
-        Feature("timestamp", "float32", (1,), None, pa.float32(), "frame_index / fps, s"),
-        Feature("frame_index", "int64", (1,), None, pa.int64(), "0..n-1 within the episode"),
-        Feature("episode_index", "int64", (1,), None, pa.int64(), "0..episodes-1, one episode per trajectory"),
-        Feature("index", "int64", (1,), None, pa.int64(), "0..frames-1 over the dataset"),
-        Feature("task_index", "int64", (1,), None, pa.int64(), "row of meta/tasks.parquet"),
-    )
+def features(mosaic_size: int, columns: Sequence[Column] = COLUMNS) -> tuple[Feature, ...]:
+    """Every column of a data file, in order: the shard columns' features, LeRobot's five bookkeeping ones last."""
+    parts: dict[LeRobotFeature, list[Column]] = {}
+    for c in columns:
+        if c.lerobot is not None:
+            parts.setdefault(c.lerobot.feature, []).append(c)
+    ordered = sorted(parts, key=lambda f: _group(f.key))  # a stable sort: table order within a group
+    return (*(_feature(f, parts[f], mosaic_size) for f in ordered), *_BOOKKEEPING)
+
+
+def _group(key: str) -> int:
+    for i, group in enumerate(_GROUPS):
+        if key == group or (group.endswith(".") and key.startswith(group)):
+            return i
+    raise ValueError(f"LeRobot feature {key!r} is not an observation.*, the action, a label.* or a source.*")
+
+
+def _feature(f: LeRobotFeature, cols: list[Column], mosaic_size: int) -> Feature:
+    names = tuple(c.name for c in cols)
+    if f.dtype == "image":
+        if len(cols) != 1:
+            raise ValueError(f"the image feature {f.key!r} is made of one column, not {len(cols)}")
+        return Feature(f.key, "image", (mosaic_size, mosaic_size, 3), ["height", "width", "channels"], IMAGE_TYPE,
+                       f.meaning, names)
+    width = sum(c.width for c in cols)
+    if width == 1:
+        return Feature(f.key, f.dtype, (1,), None, _ARROW[f.dtype], f.meaning, names)
+    entries = [n for c in cols for n in c.lerobot.names]
+    if f.dtype == "string" or len(entries) != width:
+        raise ValueError(f"LeRobot feature {f.key!r} is a vector of {width}: numbers, one name each (given {entries})")
+    return Feature(f.key, f.dtype, (width,), entries, pa.list_(_ARROW[f.dtype], width), f.meaning, names)
 
 
 @dataclass
@@ -206,7 +226,7 @@ def write_dataset(source: RunSource, root: Path, *, repo_id: str, data_file_mb: 
     fps = source.fps
     feats = features(size)
     schema = pa.schema([(f.key, f.arrow) for f in feats])
-    schema = schema.with_metadata(parquet_metadata(schema, image_columns={IMAGE_KEY}))
+    schema = schema.with_metadata(parquet_metadata(schema, image_columns={f.key for f in feats if f.dtype == "image"}))
     data = _DataFiles(root, schema, data_file_mb * 1024 * 1024, files_per_chunk)
     task_index: dict[str, int] = {}
     episodes: list[dict[str, Any]] = []
@@ -270,27 +290,22 @@ def _episode(rows: pa.Table, shard: str, episode: int, first_index: int, task_in
     names = list(task_index)
     episode_tasks = [names[i] for i in dict.fromkeys(tasks)]
 
-    shape = next(f.shape for f in feats if f.key == IMAGE_KEY)
+    image = next(f for f in feats if f.dtype == "image")
     pixels = PixelHistogram()
-    images = rows.column("image").combine_chunks()
+    images = rows.column(image.columns[0]).combine_chunks()
     jpegs = images.to_pylist()
     for i, jpeg in enumerate(jpegs):
         bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
-        if bgr is None or bgr.shape != shape:
+        if bgr is None or bgr.shape != image.shape:
             found = "not a decodable JPEG" if bgr is None else f"{bgr.shape}"
             raise ShardFormatError(f"{shard}: {cols['traj_id'][i]} tick {cols['frame'][i]}: mosaic is "
-                                   f"{found}, the run's config says {shape}")
+                                   f"{found}, the run's config says {image.shape}")
         pixels.add(bgr, channels="bgr")
 
-    position = np.asarray(rows.column("position").to_pylist(), dtype=np.float64).reshape(n, 3)
     frame_index = np.arange(n, dtype=np.int64)
-    vectors = {
-        "observation.state": np.column_stack([position, rows.column("yaw").to_numpy()]).astype(np.float32),
-        "action": np.column_stack([rows.column(f"action_{a}").to_numpy() for a in AXES]).astype(np.float32),
-        "label.bins": np.column_stack([rows.column(f"bin_{a}").to_numpy() for a in AXES]).astype(np.int64),
-        "label.land": rows.column("land").to_numpy(zero_copy_only=False).reshape(n, 1),
-        "label.evasion": rows.column("evasion").to_numpy(zero_copy_only=False).reshape(n, 1),
-        "source.frame": rows.column("frame").to_numpy().astype(np.int64).reshape(n, 1),
+    vectors = {f.key: np.column_stack([_values(rows, c, n) for c in f.columns]).astype(_NUMPY[f.dtype])
+               for f in feats if f.columns and f.dtype in _NUMPY}
+    vectors |= {
         "timestamp": (frame_index / fps).astype(np.float32).reshape(n, 1),
         "frame_index": frame_index.reshape(n, 1),
         "episode_index": np.full((n, 1), episode, dtype=np.int64),
@@ -298,8 +313,8 @@ def _episode(rows: pa.Table, shard: str, episode: int, first_index: int, task_in
         "task_index": np.asarray(tasks, dtype=np.int64).reshape(n, 1),
     }
     arrays: dict[str, pa.Array] = {
-        IMAGE_KEY: pa.StructArray.from_arrays([images, pa.nulls(n, pa.string())], fields=list(IMAGE_TYPE)),
-        "label.text": rows.column("action_text").combine_chunks().cast(pa.string()),
+        image.key: pa.StructArray.from_arrays([images, pa.nulls(n, pa.string())], fields=list(IMAGE_TYPE)),
+        **{f.key: rows.column(f.columns[0]).combine_chunks().cast(pa.string()) for f in feats if f.dtype == "string"},
     }
     for f in feats:
         if f.key in vectors:
@@ -309,6 +324,14 @@ def _episode(rows: pa.Table, shard: str, episode: int, first_index: int, task_in
     table = pa.table({f.key: arrays[f.key] for f in feats}, schema=pa.schema([(f.key, f.arrow) for f in feats]))
     stats = {f.key: pixels.stats() if f.dtype == "image" else vector_stats(vectors[f.key]) for f in feats if f.has_stats}
     return _Episode(table, episode_tasks, stats, vectors, pixels, sum(len(b) for b in jpegs))
+
+
+def _values(rows: pa.Table, column: str, n: int) -> np.ndarray:
+    """A shard column as (rows, width): a fixed-size list's entries side by side."""
+    values = rows.column(column).combine_chunks()
+    if pa.types.is_fixed_size_list(values.type):
+        return values.flatten().to_numpy(zero_copy_only=False).reshape(n, values.type.list_size)
+    return values.to_numpy(zero_copy_only=False).reshape(n, 1)
 
 
 def _tasks_table(task_index: dict[str, int]) -> pa.Table:

@@ -40,15 +40,22 @@ from aerialvla.actions import action_text, parse_action_text
 from aerialvla.errors import AerialVLAError
 from aerialvla.mosaic import decode_jpeg_rgb
 from aerialvla.run_manifest import MANIFEST_FILE, RunManifest, run_file
+from aerialvla.shard_row import COLUMNS, Column
 from aerialvla.shard_schema import METADATA_KEY
 from aerialvla.vla.tokenizer import Example
 from pipeline.hashing import sha256_file
 
-LABEL_COLUMNS = ("traj_id", "split", "frame", "hint", "description", "prompt", "action_text", "bin_dx", "bin_dz",
-                 "bin_dpsi", "land")
 TURN_MIN_BINS = 2  # |dpsi bin - 49| <= 1 is no turn: 48 is the truncating quantizer meeting heading noise
 NO_TURN_BIN = 49
 VAL_SPLIT = "val"  # the held-out training trajectories
+
+
+def loader_columns(columns: Sequence[Column] = COLUMNS) -> tuple[str, ...]:
+    """The shard columns read for every row when the runs are opened (the image is read per batch)."""
+    return tuple(c.name for c in columns if c.loader)
+
+
+LABEL_COLUMNS = loader_columns()
 
 
 class DatasetError(AerialVLAError, ValueError):
