@@ -7,7 +7,7 @@ frame of the earlier pose. Terminal frames carry the zero action and LAND.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import polars as pl
@@ -21,8 +21,24 @@ SCHEMA = {
     "bin_dx": pl.Int16, "bin_dz": pl.Int16, "bin_dpsi": pl.Int16, "action_text": pl.String, "land": pl.Boolean,
     "clip_low": pl.List(pl.String), "clip_high": pl.List(pl.String),
 }
-POSES = ["px", "py", "pz", "yaw", "terminal", "next_px", "next_py", "next_pz", "next_yaw", "label_dx", "label_dz",
-         "label_dpsi"]
+
+
+class StepPoses(NamedTuple):
+    """What the binning reads of an ingest row: the pose, the pose one image step later, and the
+    label addition's action (None where the source has none)."""
+
+    px: float
+    py: float
+    pz: float
+    yaw: float
+    terminal: bool
+    next_px: float
+    next_py: float
+    next_pz: float
+    next_yaw: float
+    label_dx: float | None
+    label_dz: float | None
+    label_dpsi: float | None
 
 
 class BinningStage(TrajectoryStage):
@@ -34,9 +50,9 @@ class BinningStage(TrajectoryStage):
 
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         space = preset(ctx.config["binning"]["preset"])
-        poses = by_frame(ctx, "ingest", task.id, POSES)
+        poses = by_frame(ctx, "ingest", task.id, StepPoses)
         frames = kept_frames(ctx, "geofilter", task.id)
-        lands = [bool(poses[f][4]) for f in frames]
+        lands = [bool(poses[f].terminal) for f in frames]
         # the zero action of a LAND frame quantizes to the zero bins ("00 49 49"), never clipped
         values = [(0.0, 0.0, 0.0) if land else _action(poses[f]) for f, land in zip(frames, lands)]
         bins, low, high = quantize(np.array(values, dtype=np.float64).reshape(-1, 3), space)  # one call per trajectory
@@ -65,9 +81,9 @@ class BinningStage(TrajectoryStage):
         return {"bins": bins, "clips": clips, "land_count": sum(s["land_count"] for s in summaries)}
 
 
-def _action(pose: tuple) -> tuple[float, float, float]:
+def _action(p: StepPoses) -> tuple[float, float, float]:
     """The label addition's action where the source has one (DAgger), else the motion to the pose
     one image step later."""
-    if pose[9] is not None:
-        return pose[9], pose[10], pose[11]
-    return body_offsets(pose[0:3], pose[3], pose[5:8], pose[8])
+    if p.label_dx is not None:
+        return p.label_dx, p.label_dz, p.label_dpsi
+    return body_offsets((p.px, p.py, p.pz), p.yaw, (p.next_px, p.next_py, p.next_pz), p.next_yaw)

@@ -3,8 +3,8 @@ per-trajectory plan, and small part helpers."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, TypeVar
 
 import polars as pl
 
@@ -39,10 +39,18 @@ def kept_frames(ctx: RunContext, stage: str, task_id: str) -> list[int]:
     return [f for f, s in zip(c["frame"], c["status"]) if s == KEPT]
 
 
-def by_frame(ctx: RunContext, stage: str, task_id: str, columns: Sequence[str]) -> dict[int, tuple[Any, ...]]:
-    """frame -> the given columns' values in one stage's part."""
-    c = ctx.read_columns(stage, task_id, ["frame", *columns])
-    return dict(zip(c["frame"], zip(*(c[k] for k in columns))))
+R = TypeVar("R", bound=tuple)
+
+
+def by_frame(ctx: RunContext, stage: str, task_id: str, record: type[R], **columns: str) -> dict[int, R]:
+    """frame -> one stage's part row as a `record` (a NamedTuple): each field holds the part column
+    of its name, or the one `columns` gives for it, so readers name what they read."""
+    unknown = set(columns) - set(record._fields)
+    if unknown:
+        raise TypeError(f"{record.__name__} has no field {', '.join(sorted(unknown))}")
+    names = [columns.get(f, f) for f in record._fields]
+    c = ctx.read_columns(stage, task_id, ["frame", *names])
+    return {f: record._make(values) for f, values in zip(c["frame"], zip(*(c[k] for k in names)))}
 
 
 def part(rows: list[dict[str, Any]], schema: Mapping[str, pl.DataType]) -> pl.DataFrame:

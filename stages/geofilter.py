@@ -6,7 +6,7 @@ import json
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import polars as pl
 
@@ -23,6 +23,13 @@ SCHEMA = {"yaw_rate": pl.Float64, "candidate": pl.Boolean, "side": pl.String, "m
 RATE_COLUMN = {"step": "yaw_rate_step", "imu": "yaw_rate_imu"}
 
 
+class Turning(NamedTuple):
+    """What the filter reads of an ingest row: the yaw rate it decides on, whether the frame is terminal."""
+
+    yaw_rate: float
+    terminal: bool
+
+
 class GeofilterStage(TrajectoryStage):
     name = "geofilter"
     upstream = ("ingest", "hints")
@@ -31,7 +38,7 @@ class GeofilterStage(TrajectoryStage):
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         p = FilterParams.from_config(ctx.config["geofilter"])
         traj_dir = Path(os.path.join(ctx.source_root, task.payload["rel"]))
-        ingest = by_frame(ctx, "ingest", task.id, [RATE_COLUMN[p.yaw_rate_source], "terminal"])
+        turning = by_frame(ctx, "ingest", task.id, Turning, yaw_rate=RATE_COLUMN[p.yaw_rate_source])
         hints = ctx.read_columns("hints", task.id, ["frame", "status", "bearing_deg"])
         listings: dict[str, dict[int, list]] = {}  # each side's depth folder, scanned once per trajectory
 
@@ -45,10 +52,11 @@ class GeofilterStage(TrajectoryStage):
         for frame, status, bearing in zip(hints["frame"], hints["status"], hints["bearing_deg"]):
             if status != KEPT:
                 continue
-            yaw_rate, terminal = ingest[frame]
-            row: dict[str, Any] = {"traj_id": task.key, "frame": frame, "yaw_rate": yaw_rate}
+            t = turning[frame]
+            row: dict[str, Any] = {"traj_id": task.key, "frame": frame, "yaw_rate": t.yaw_rate}
             try:
-                d = decide(bearing, yaw_rate, lambda side, tick=frame: side_depth(side, tick), p, terminal=bool(terminal))
+                d = decide(bearing, t.yaw_rate, lambda side, tick=frame: side_depth(side, tick), p,
+                           terminal=bool(t.terminal))
             except FrameInputError as e:
                 rows.append(row | {"candidate": True, "status": QUARANTINED, "reason": e.reason, "detail": e.detail,
                                    "explanation": f"QUARANTINE {e.reason}: {e.detail}"})

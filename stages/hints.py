@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import polars as pl
@@ -13,8 +13,23 @@ from aerialvla.prompt import build_prompt
 from pipeline.stage import KEPT, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, by_frame, frame_seed, kept_frames, part
 
-POSE = ["px", "py", "pz", "qx", "qy", "qz", "qw", "target_x", "target_y", "target_z", "description"]
 SCHEMA = {"bearing_true_deg": pl.Float64, "bearing_deg": pl.Float64, "hint": pl.String, "prompt": pl.String}
+
+
+class Sighting(NamedTuple):
+    """What the hints read of an ingest row: the drone's pose, the target, its description."""
+
+    px: float
+    py: float
+    pz: float
+    qx: float
+    qy: float
+    qz: float
+    qw: float
+    target_x: float
+    target_y: float
+    target_z: float
+    description: str
 
 
 class HintsStage(TrajectoryStage):
@@ -25,14 +40,15 @@ class HintsStage(TrajectoryStage):
     def run(self, task: Task, ctx: RunContext) -> TaskResult:
         cfg = ctx.config["hints"]
         noise, seed = cfg["bearing_noise_deg"], cfg["noise_seed"]
-        poses = by_frame(ctx, "ingest", task.id, POSE)
+        sightings = by_frame(ctx, "ingest", task.id, Sighting)
         rows: list[dict[str, Any]] = []
         for frame in kept_frames(ctx, "mosaic", task.id):
-            px, py, pz, qx, qy, qz, qw, tx, ty, tz, description = poses[frame]
+            s = sightings[frame]
             rng = np.random.default_rng(frame_seed(seed, task.key, frame)) if noise > 0 else None
-            true, theta, hint = hint_at((px, py, pz), (qx, qy, qz, qw), (tx, ty, tz), noise_deg=noise, rng=rng)
+            target = (s.target_x, s.target_y, s.target_z)
+            true, theta, hint = hint_at((s.px, s.py, s.pz), (s.qx, s.qy, s.qz, s.qw), target, noise_deg=noise, rng=rng)
             rows.append({"traj_id": task.key, "frame": frame, "bearing_true_deg": true, "bearing_deg": theta,
-                         "hint": hint, "prompt": build_prompt(hint, description), "status": KEPT})
+                         "hint": hint, "prompt": build_prompt(hint, s.description), "status": KEPT})
         return TaskResult(part(rows, SCHEMA), {"hints": dict(Counter(r["hint"] for r in rows))})
 
     def finalize(self, ctx: RunContext, tasks: list[Task], summaries: list[dict[str, Any]]) -> dict[str, Any]:
