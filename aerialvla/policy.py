@@ -11,7 +11,9 @@ fills those fields only for a policy whose `privileged` is True, so a learned po
 on them by accident.
 
 `load_policy(spec)` turns a command-line spec into a policy: `random[:seed]`, `fixed`, `hint`,
-`expert`, or a checkpoint folder written by training.
+`expert`, or a checkpoint folder written by training. A trained policy's `inputs` are the input
+settings of its training runs (`aerialvla.inputs`), which the closed loop builds its steps with;
+a baseline has none and flies with the evaluation's defaults.
 """
 
 from __future__ import annotations
@@ -19,12 +21,15 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from aerialvla.errors import AerialVLAError
 from aerialvla.traveluav import SceneObjectSpec
+
+if TYPE_CHECKING:
+    from aerialvla.inputs import InputSettings
 
 
 class PolicySpecError(AerialVLAError, ValueError):
@@ -57,7 +62,7 @@ class Observation:
     """What a policy sees at one step."""
 
     step: int  # 0-based policy step
-    image_jpeg: bytes  # the 224x224 front-over-down mosaic, encoded as the shards' `image` column
+    image_jpeg: bytes  # the front-over-down mosaic (224x224 by default), encoded as the shards' `image` column
     prompt: str  # the shards' prompt format, up to and including "Action: "
     hint: str  # the hint inside the prompt ("" when the target is overhead)
     # Privileged: filled only for policies with `privileged = True`.
@@ -77,6 +82,7 @@ class Policy(ABC):
 
     name: str
     privileged: bool = False
+    inputs: InputSettings | None = None  # the input settings it was trained on; None: the evaluation's defaults
 
     def reset(self, episode: Episode) -> None:  # noqa: B027 - optional hook
         """Called before an episode's first step."""
@@ -93,13 +99,18 @@ class Policy(ABC):
 BASELINES = ("random", "fixed", "hint", "expert")
 
 
-def check_spec(spec: str) -> None:
-    """Refuse a spec that names neither a baseline nor an existing folder: cheap, so a command can
-    check its specs before it records or flies anything."""
+def check_spec(spec: str, preset: str | None = None) -> None:
+    """Refuse a spec that names neither a baseline nor an existing folder, or a checkpoint folder
+    trained on another action preset than `preset` (when given): cheap, so a command can check its
+    specs before it records or flies anything."""
     if spec.partition(":")[0] in BASELINES:
         return
     path = Path(spec)
     if path.is_dir():
+        if preset is not None:
+            from aerialvla.vla.checkpoint import checkpoint_inputs, read_meta
+
+            checkpoint_inputs(path, read_meta(path), preset)
         return
     if path.exists():
         raise CheckpointError(f"{spec} is a file, not a checkpoint folder")
@@ -119,9 +130,11 @@ def check_decode(rule: str | None) -> None:
         raise PolicySpecError(f"unknown decode rule {rule!r}; known: {', '.join(DECODE_RULES)}")
 
 
-def load_policy(spec: str, *, preset: str = "paper", **options: Any) -> Policy:
+def load_policy(spec: str, *, preset: str | None = None, **options: Any) -> Policy:
     """`random[:seed]`, `fixed`, `hint`, `expert`, or a checkpoint folder.
 
+    `preset`: the action space a baseline writes its text in (default: the curation's default
+    preset); a checkpoint flies its own and is refused when `preset` is given and another.
     `options` are passed to the baseline's constructor (for example the random baseline's
     `land_rate`), except `decode`: a checkpoint's decode rule instead of its own (baselines write
     their text directly and ignore it); a checkpoint carries the rest of its configuration."""
@@ -130,8 +143,9 @@ def load_policy(spec: str, *, preset: str = "paper", **options: Any) -> Policy:
     decode = options.pop("decode", None)
     if name in BASELINES:
         from aerialvla.eval.baselines import make_baseline
+        from aerialvla.inputs import DEFAULT_PRESET
 
-        return make_baseline(name, arg or None, preset=preset, **options)
+        return make_baseline(name, arg or None, preset=preset or DEFAULT_PRESET, **options)
     from aerialvla.vla.checkpoint import load_checkpoint_policy
 
     return load_checkpoint_policy(Path(spec), preset=preset, decode=decode)

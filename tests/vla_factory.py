@@ -6,6 +6,7 @@ whose runs take seconds."""
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -46,11 +47,15 @@ def write_source(root: Path) -> None:
     tu.write_split_files(root, entries)
 
 
-def make_run(tmp: Path) -> Path:
-    """Curate the tiny source into tmp/run (224-pixel mosaics, as the benchmark's)."""
+RUN_CONFIG = {"mosaic": {"size": 224}, "shards": {"frames_per_shard": 20}}
+
+
+def make_run(tmp: Path, config: Mapping[str, Any] | None = None) -> Path:
+    """Curate the tiny source into tmp/run with `config` (default RUN_CONFIG: 224-pixel mosaics, as
+    the benchmark's)."""
     src = tmp / "src"
     write_source(src)
-    execute(src, tmp / "run", {"mosaic": {"size": 224}, "shards": {"frames_per_shard": 20}})
+    execute(src, tmp / "run", config or RUN_CONFIG)
     return tmp / "run"
 
 

@@ -116,6 +116,8 @@ def render(record: Mapping[str, Any], meta: Mapping[str, Any], metrics: list[dic
         _table(["run (as given)", "weight", "manifest sha256"],
                [(run, f"{w:g}", sha) for (run, sha), w in zip(meta["runs"].items(), _weights(cfg, len(meta["runs"])))]), "",
         _table(["frames", "count"], sorted(meta["frames"].items())), "",
+        "Input settings of the runs' curation config, recorded in the checkpoint: the closed loop builds each step's "
+        "mosaic and prompt with them: " + ", ".join(f"`{k}` {v}" for k, v in meta["inputs"].items()) + ".", "",
         "Validation holds out whole trajectories: `val` is a seeded "
         f"{cfg['val_fraction']:.0%} of the training split's trajectories; test splits of the shards, when present, "
         "are validated too.", "",

@@ -6,9 +6,13 @@ A checkpoint folder holds:
 - LoRA on a base: `adapter_config.json` + `adapter_model.safetensors` (peft; the projector is
   saved with the adapter), the base named in `aerialvla.json` as given;
 - the tokenizer (`tokenizer.json`, `tokenizer_config.json`), `preprocessor_config.json`;
-- `aerialvla.json`: what this toolkit needs to trust and fly it: kind, action preset, the curated
-  runs' manifest hashes, the training config (with the decode rule the policy flies with), step
-  count, parameter counts, validation figures.
+- `aerialvla.json`: what this toolkit needs to trust and fly it: kind, action preset, the input
+  settings of the curated runs (`aerialvla.inputs`: the closed loop builds its steps with them),
+  the runs' manifest hashes, the training config (with the decode rule the policy flies with),
+  step count, parameter counts, validation figures.
+
+Format versions: 2 records the input settings; 1 (written before they were) still loads and flies
+with the default curation config of its preset, as every checkpoint did then.
 """
 
 from __future__ import annotations
@@ -22,12 +26,15 @@ from typing import Any
 
 import torch
 
+from aerialvla.errors import ConfigError
+from aerialvla.inputs import InputSettings
 from aerialvla.policy import CheckpointError, Observation, Policy
 from pipeline.atomic import publish_folder, write_json_atomic
 
 META = "aerialvla.json"
 FORMAT = "aerialvla-vla-checkpoint"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, FORMAT_VERSION)
 KINDS = ("compact", "lora")
 
 
@@ -61,10 +68,34 @@ def read_meta(folder: Path) -> dict[str, Any]:
         raise CheckpointError(f"{folder / META} does not parse: {e}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("kind") not in KINDS:
         raise CheckpointError(f"{folder / META} is not an {FORMAT} description")
-    if meta.get("format_version") != FORMAT_VERSION:
+    if meta.get("format_version") not in READABLE_VERSIONS:
         raise CheckpointError(f"{folder} has checkpoint format version {meta.get('format_version')}, "
-                              f"this toolkit reads {FORMAT_VERSION}")
+                              f"this toolkit reads {' and '.join(map(str, READABLE_VERSIONS))}")
     return meta
+
+
+def records_inputs(meta: dict[str, Any]) -> bool:
+    """Whether the checkpoint records its input settings (format 2 on), or flies with the defaults."""
+    return meta["format_version"] >= 2
+
+
+def checkpoint_inputs(folder: Path, meta: dict[str, Any], preset: str | None = None) -> InputSettings:
+    """The input settings a checkpoint flies with: those it records, or for format 1 the default
+    curation config of its preset. CheckpointError when they are not valid settings, disagree with
+    its preset, or when `preset` is given and is not its preset."""
+    if not isinstance(meta.get("preset"), str):
+        raise CheckpointError(f"{Path(folder) / META} records no action preset")
+    try:
+        inputs = (InputSettings.from_record(meta.get("inputs")) if records_inputs(meta)
+                  else InputSettings.defaults(meta["preset"]))
+    except ConfigError as e:
+        raise CheckpointError(f"{Path(folder) / META}: {e}") from None
+    if inputs.preset != meta.get("preset"):
+        raise CheckpointError(f"{Path(folder) / META} records action preset {meta.get('preset')!r} and input "
+                              f"settings of preset {inputs.preset!r}")
+    if preset is not None and inputs.preset != preset:
+        raise CheckpointError(f"{folder} was trained on action preset {inputs.preset!r}, the evaluation uses {preset!r}")
+    return inputs
 
 
 def _json_object(path: Path) -> dict[str, Any]:
@@ -222,7 +253,8 @@ def checkpoint_decode(meta: dict[str, Any], decode: str | None = None) -> str:
 
 class CheckpointPolicy(Policy):
     """The trained model flown step by step: the observation's mosaic and prompt in, constrained
-    action text out, decoded with the checkpoint's rule (`checkpoint_decode`).
+    action text out, decoded with the checkpoint's rule (`checkpoint_decode`); its `inputs` are
+    those of its training runs (`checkpoint_inputs`).
 
     A step runs on one CPU thread: on a 2-core machine shared with other work, two threads made
     a step up to 17x slower (README, Performance); on an idle machine two are about 25% faster."""
@@ -237,6 +269,7 @@ class CheckpointPolicy(Policy):
         from aerialvla.vla.tokenizer import ExampleEncoder
 
         self.folder, self.meta = Path(folder), meta
+        self.inputs = checkpoint_inputs(self.folder, meta)
         # a training run's checkpoint/ is named after its run folder (runs/train/checkpoint -> checkpoint:train)
         named = self.folder.resolve().parent if self.folder.name == "checkpoint" else self.folder
         self.name = f"checkpoint:{named.name}"
@@ -280,18 +313,23 @@ class CheckpointPolicy(Policy):
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "privileged": False, "checkpoint": str(self.folder), "kind": self.meta["kind"],
                 "threads": self.threads, "decode": self.decode,
-                "preset": self.meta["preset"], "runs": self.meta.get("runs"), "steps": self.meta.get("steps"),
-                "parameters": self.meta.get("parameters")}
+                "preset": self.meta["preset"], "inputs": self.inputs_origin(), "runs": self.meta.get("runs"),
+                "steps": self.meta.get("steps"), "parameters": self.meta.get("parameters")}
+
+    def inputs_origin(self) -> str:
+        if records_inputs(self.meta):
+            return "recorded by training (its runs' curation config)"
+        return (f"the default curation config of preset {self.inputs.preset} (checkpoint format 1, written before "
+                "the input settings were recorded)")
 
 
-def load_checkpoint_policy(path: Path, *, preset: str, decode: str | None = None) -> Policy:
+def load_checkpoint_policy(path: Path, *, preset: str | None = None, decode: str | None = None) -> Policy:
     """The policy of a checkpoint folder, decoding with `decode` instead of its own rule when given;
     CheckpointError (one line) for a missing folder, a folder that is not a checkpoint, one trained
-    on another action preset than `preset`, or an unknown decode rule."""
+    on another action preset than `preset` (when given), or an unknown decode rule."""
     meta = read_meta(path)
-    if meta.get("preset") != preset:
-        raise CheckpointError(f"{path} was trained on action preset {meta.get('preset')!r}, the evaluation uses {preset!r}")
-    checkpoint_decode(meta, decode)  # before the model loads
+    checkpoint_inputs(path, meta, preset)  # refused before the model loads, as the decode rule
+    checkpoint_decode(meta, decode)
     device = torch.device("cuda" if meta["kind"] == "lora" and torch.cuda.is_available() else "cpu")
     model, tokenizer, preprocess = load_model(path, meta, device=device)
     return CheckpointPolicy(path, meta, model, tokenizer, preprocess, decode)

@@ -1,8 +1,10 @@
 """The training data: curated Parquet shards in, batches out.
 
 - `open_runs`: the runs must be completed curations that pass `validate` and share one action
-  preset; every row's labels are read (not its image) and every action text must be exactly
-  the form the action codec writes. Row ids are positions in (run, shard path, row) order.
+  preset and every input setting (`aerialvla.inputs`: the mosaic, the description seed), which
+  the checkpoint records for the closed loop; every row's labels are read (not its image) and
+  every action text must be exactly the form the action codec writes. Row ids are positions in
+  (run, shard path, row) order.
 - `split_rows`: validation holds out whole trajectories: a seeded fraction of the training
   split's trajectories (chosen by a hash of the seed and the trajectory id, so adding a
   trajectory never moves another), plus every row of the shards' test splits.
@@ -38,6 +40,7 @@ import torch
 
 from aerialvla.actions import action_text, parse_action_text
 from aerialvla.errors import AerialVLAError
+from aerialvla.inputs import SETTINGS, InputSettings
 from aerialvla.mosaic import decode_jpeg_rgb
 from aerialvla.run_manifest import MANIFEST_FILE, RunManifest, run_file
 from aerialvla.shard_schema import METADATA_KEY
@@ -52,8 +55,8 @@ VAL_SPLIT = "val"  # the held-out training trajectories
 
 
 class DatasetError(AerialVLAError, ValueError):
-    """A run folder cannot be trained on: not a completed curation, fails validation, mixed presets,
-    or rows whose action text is not of the codec's form."""
+    """A run folder cannot be trained on: not a completed curation, fails validation, mixed presets
+    or input settings, or rows whose action text is not of the codec's form."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,7 @@ class ShardIndex:
     runs: tuple[str, ...]  # as given
     manifests: dict[str, str]  # run as given -> sha256 of its manifest.json
     preset: str
+    inputs: InputSettings  # what every run was curated with: the closed loop builds its steps with it
     files: list[ShardFile]
     labels: pl.DataFrame  # LABEL_COLUMNS + row, file, row_group
     run_rows: dict[str, tuple[int, int]]  # run as given -> its rows [first, end)
@@ -89,6 +93,7 @@ def open_runs(runs: Sequence[Path]) -> ShardIndex:
     files: list[ShardFile] = []
     frames: list[pl.DataFrame] = []
     manifests: dict[str, str] = {}
+    first_inputs: tuple[str, InputSettings] | None = None  # the first run and its config's input settings
     presets: dict[str, str] = {}  # shard -> the action preset its metadata records
     owner: dict[str, str] = {}  # trajectory -> the run holding it
     next_row = 0
@@ -105,7 +110,11 @@ def open_runs(runs: Sequence[Path]) -> ShardIndex:
             more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
             raise DatasetError(f"{run} is not a usable curated run: {problems[0]}{more}")
         manifests[str(run)] = sha256_file(run / MANIFEST_FILE)
-        shards = [r.path for r in RunManifest.load(run).shard_records("parquet")]
+        manifest = RunManifest.load(run)
+        inputs = InputSettings.of_config(manifest.config)
+        first_inputs = first_inputs or (str(run), inputs)
+        check_same_inputs(*first_inputs, str(run), inputs)  # before its shards are read
+        shards = [r.path for r in manifest.shard_records("parquet")]
         if not shards:
             raise DatasetError(f"{run} holds no Parquet shard (no frame was kept)")
         for rel in shards:
@@ -129,7 +138,20 @@ def open_runs(runs: Sequence[Path]) -> ShardIndex:
     if len(set(presets.values())) > 1:
         raise DatasetError(f"the shards were curated with different action presets: {sorted(set(presets.values()))}")
     labels = pl.concat(frames, how="vertical")
-    return ShardIndex(tuple(str(r) for r in runs), manifests, next(iter(presets.values())), files, labels, run_rows)
+    assert first_inputs is not None  # there is a run
+    return ShardIndex(tuple(str(r) for r in runs), manifests, next(iter(presets.values())), first_inputs[1], files,
+                      labels, run_rows)
+
+
+def check_same_inputs(first_run: str, first: InputSettings, run: str, inputs: InputSettings) -> None:
+    """DatasetError naming the first input setting `run` was curated with otherwise than `first_run`:
+    a checkpoint records one set, and the closed loop flies it with that set."""
+    want, got = first.record(), inputs.record()
+    for key in SETTINGS:
+        if want[key] != got[key]:
+            raise DatasetError(f"the runs were curated with different input settings: {key} is {want[key]!r} in "
+                               f"{first_run}, {got[key]!r} in {run}; curate them with one value (the checkpoint "
+                               "records it for the closed loop)")
 
 
 def _check_action_texts(table: pl.DataFrame, path: Path) -> None:

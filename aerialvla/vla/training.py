@@ -570,8 +570,8 @@ def _train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool, force
                            wall_s=time.monotonic() - t_start)
     validation = final_validation(trainer)
     _log(metrics, {"step": steps, "validation": validation})
-    meta = {"kind": trainer.kind, "preset": index.preset, "base": cfg.base, "runs": index.manifests,
-            "dataset_hash": index.dataset_hash, "training_config": cfg.to_dict(), "steps": steps,
+    meta = {"kind": trainer.kind, "preset": index.preset, "inputs": index.inputs.record(), "base": cfg.base,
+            "runs": index.manifests, "dataset_hash": index.dataset_hash, "training_config": cfg.to_dict(), "steps": steps,
             "parameters": params, "validation": validation, "toolkit": __version__,
             "frames": {"train": int(len(trainer.train_rows)), **{k: int(len(v)) for k, v in trainer.val_groups.items()}}}
     if world.parallel:

@@ -29,6 +29,15 @@ def _config(edit):
     return mutate
 
 
+def _meta(edit):
+    def mutate(folder: Path) -> None:
+        meta = json.loads((folder / "aerialvla.json").read_text())
+        edit(meta)
+        (folder / "aerialvla.json").write_text(json.dumps(meta))
+
+    return mutate
+
+
 def _truncate(folder: Path) -> None:
     data = (folder / "model.safetensors").read_bytes()
     (folder / "model.safetensors").write_bytes(data[: len(data) // 2])
@@ -56,6 +65,15 @@ DAMAGED = [
     ("no tokenizer", lambda f: (f / "tokenizer.json").unlink(), "lacks tokenizer.json: not a complete checkpoint"),
     ("description not an object", lambda f: (f / "aerialvla.json").write_text("[]"),
      "aerialvla.json is not an aerialvla-vla-checkpoint description"),
+    ("another format version", _meta(lambda m: m.update(format_version=3)),
+     "has checkpoint format version 3, this toolkit reads 1 and 2"),
+    ("no input settings", _meta(lambda m: m.pop("inputs")),
+     "aerialvla.json: the input settings None do not name exactly preset, mosaic.size, mosaic.mode, mosaic.quality, "
+     "ingest.description_seed, the preset by its name"),
+    ("an input setting out of range", _meta(lambda m: m["inputs"].update({"mosaic.quality": 101})),
+     "aerialvla.json: mosaic.quality must be an integer in 1..100, got 101"),
+    ("input settings of another preset", _meta(lambda m: m["inputs"].update(preset="aerovla")),
+     "aerialvla.json records action preset 'paper' and input settings of preset 'aerovla'"),
 ]
 
 

@@ -12,6 +12,7 @@ from aerialvla.actions import action_text, parse_action_text
 from aerialvla.errors import ConfigError
 from aerialvla.eval.runner import spec_options
 from aerialvla.hints import HINTS
+from aerialvla.inputs import InputSettings
 from aerialvla.mosaic import mosaic_jpeg
 from aerialvla.policy import CheckpointError, Observation, load_policy
 from aerialvla.prompt import build_prompt
@@ -221,7 +222,8 @@ def checkpoints(tmp_path_factory):
     cfg = resolve({**TINY, "decode": "mode"})
     model, preprocess = compact_model(cfg, tok)
     root = tmp_path_factory.mktemp("decode-ckpt")
-    meta = {"kind": "compact", "preset": "paper", "training_config": cfg.to_dict(), "steps": 0}
+    meta = {"kind": "compact", "preset": "paper", "inputs": InputSettings.defaults("paper").record(),
+            "training_config": cfg.to_dict(), "steps": 0}
     new = save_checkpoint(root / "new", model.eval(), tok, preprocess, meta)
     old = root / "old"
     shutil.copytree(new, old)

@@ -66,7 +66,9 @@ def test_policy_flies_real_shard_rows_with_parseable_text_as_training_decoded_th
 
 def test_checkpoint_description_records_data_and_config(trained, tiny_run):
     meta = json.loads((trained / "checkpoint" / "aerialvla.json").read_text())
-    assert meta["format"] == "aerialvla-vla-checkpoint" and meta["format_version"] == 1
+    assert meta["format"] == "aerialvla-vla-checkpoint" and meta["format_version"] == 2
+    assert meta["inputs"] == {"preset": "paper", "mosaic.size": 224, "mosaic.mode": "direct", "mosaic.quality": 95,
+                              "ingest.description_seed": 0}  # the tiny run's curation config
     assert meta["dataset_hash"] == open_runs([tiny_run]).dataset_hash
     assert meta["parameters"]["trainable"] < meta["parameters"]["total"]
     assert meta["frames"] == {"train": 30, "val": 12, "test_seen": 6}
