@@ -701,7 +701,9 @@ def eval_command(
                                       "layout, episodes.parquet, metrics.json; OUT/report.md.")] = DEFAULT_EVAL_OUT,
     control: Annotated[str, typer.Option("--control", help="paper (velocity along the offset at 1 m/s, free yaw) "
                                          "or release (turn first, then move or climb, brake 0.5 s).")] = "paper",
-    preset: Annotated[str, typer.Option("--preset", help="Action space the policies' text is decoded with: paper or aerovla.")] = "paper",
+    preset: Annotated[Optional[str], typer.Option("--preset", help="The baselines' action space and curation defaults: "
+                                                  "paper (default) or aerovla. A checkpoint flies with the preset and "
+                                                  "inputs it was trained on; a --preset contradicting it is refused.")] = None,
     workers: WorkersOpt = min(2, _default_workers()),
     seed: Annotated[int, typer.Option("--seed", help="Seeds the baselines (per episode); the same seed gives the same files.")] = 0,
     airsim: Annotated[Optional[str], typer.Option("--airsim", help="HOST:PORT of a running AirSim (real or `sim serve`) "
@@ -732,7 +734,7 @@ def eval_command(
         [str(DEFAULT_CHECKPOINT)] if DEFAULT_CHECKPOINT.is_dir() else [])
     try:
         for spec in specs:  # before the default source is recorded
-            check_spec(spec)
+            check_spec(spec, preset)
         client_package(client)
         _check_out_path(out, "--out")
         address = parse_address(airsim) if airsim else None

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Collection, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from aerialvla import traveluav as tu
@@ -185,6 +185,12 @@ def select_episodes(source: Path, *, splits: Collection[str] | None = None, per_
         raise LayoutError(f"no episode of split(s) {', '.join(splits)} in {source} "
                           f"(its trajectories are in: {', '.join(found) or 'none'})")
     return chosen
+
+
+def with_description_seed(episodes: Sequence[EpisodeSource], seed: int) -> list[EpisodeSource]:
+    """The episodes naming the object description the curation's choice with `seed` picks (what a
+    policy trained on runs curated with that seed read in its prompts)."""
+    return [replace(e, description_index=choose_description(e.descriptions, seed, e.episode_id)) for e in episodes]
 
 
 def land_rate(episodes: Sequence[EpisodeSource], land_frames: int) -> float:

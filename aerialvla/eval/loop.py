@@ -1,10 +1,11 @@
 """One closed-loop episode: observe, ask the policy, decode, fly, until a termination.
 
 Each step: the front and down views (simGetImages, PNG) -> the curation's mosaic JPEG
-(`mosaic_jpeg` on the curation's PNG decoder's arrays); the hint from the current pose and the
-target (`hint_at`) and the prompt (`build_prompt`) with the episode's seeded description; the
-policy's text, parsed with the labels' codec (`parse_action_text`, `dequantize`); the action flown
-by the control mode (`control.execute`), five state samples logged.
+(`mosaic_jpeg` on the curation's PNG decoder's arrays, at the policy's input settings:
+`loop_settings`); the hint from the current pose and the target (`hint_at`) and the prompt
+(`build_prompt`) with the episode's seeded description; the policy's text, parsed with the labels'
+codec (`parse_action_text`, `dequantize`); the action flown by the control mode
+(`control.execute`), five state samples logged.
 
 Rules (evaluation.md, aerialvla.md), and where they differ from the benchmark's loop:
 - landing: LAND in the text, or an action within one bin of zero on every axis
@@ -34,6 +35,7 @@ from aerialvla.eval.client import AirSimLink, Sample
 from aerialvla.eval.control import SAMPLES_PER_STEP, execute
 from aerialvla.eval.episodes import EpisodeSource
 from aerialvla.hints import hint_at
+from aerialvla.inputs import InputSettings
 from aerialvla.mosaic import mosaic_jpeg
 from aerialvla.policy import Episode, Observation, Policy
 from aerialvla.prompt import build_prompt
@@ -53,6 +55,12 @@ class LoopSettings:
     mosaic_mode: str = "direct"
     mosaic_quality: int = 95
     max_steps: int = MAX_STEPS
+
+
+def loop_settings(inputs: InputSettings, *, control: str = "paper", max_steps: int = MAX_STEPS) -> LoopSettings:
+    """The loop of a policy flying with `inputs`: their mosaic, their action preset."""
+    return LoopSettings(control=control, preset=inputs.preset, mosaic_size=inputs.mosaic_size,
+                        mosaic_mode=inputs.mosaic_mode, mosaic_quality=inputs.mosaic_quality, max_steps=max_steps)
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,10 @@
 
 One table per test split (the paper's Tables 1-3: Full / Easy / Hard, each NE, SR, OSR, SPL), one
 over every episode, how the episodes ended, the plots (SR and SPL by split and policy; top-down
-flight paths over the map footprint for a sample of episodes, every policy's path on each), what
-each policy is, and the rules where ours differ from the benchmark's loop. Paths in the report
-are relative to EVAL (or as the user gave them): nothing names this machine.
+flight paths over the map footprint for a sample of episodes, every policy's path on each), the
+input settings each policy was flown with, what each policy is, and the rules where ours differ
+from the benchmark's loop. Paths in the report are relative to EVAL (or as the user gave them):
+nothing names this machine.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Any
 from aerialvla import traveluav as tu
 from aerialvla.eval.episodes import SPLIT_LABELS, EpisodeSource
 from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, SUCCESS_M
+from aerialvla.inputs import SETTINGS
 from pipeline.atomic import write_atomic, write_bytes_atomic
 
 PLOTS = "plots"
@@ -44,6 +46,15 @@ def _table(results: Sequence[Any], pick: Callable[[dict[str, Any]], dict[str, An
     return lines
 
 
+def _inputs_table(results: Sequence[Any]) -> list[str]:
+    """A row per policy: the input settings it was flown with, by curation config key."""
+    lines = ["| Method | " + " | ".join(f"`{key}`" for key in SETTINGS) + " |", "|---|" + "---|" * len(SETTINGS)]
+    for r in results:
+        record = r.inputs.record()
+        lines.append(f"| {r.name} | " + " | ".join(str(record[key]) for key in SETTINGS) + " |")
+    return lines
+
+
 def write_report(out: Path, results: Sequence[Any], episodes: Sequence[EpisodeSource], settings: Any) -> Path:
     out = Path(out)
     splits = [s for s in SPLIT_LABELS if any(e.split == s for e in episodes)]
@@ -54,10 +65,10 @@ def write_report(out: Path, results: Sequence[Any], episodes: Sequence[EpisodeSo
     sim = f"AirSim at {settings.airsim[0]}:{settings.airsim[1]}" if settings.airsim else "the embedded world"
     loop = settings.loop
     lines += [f"{len(episodes)} episodes ({counts}; {easy} easy, {len(episodes) - easy} hard), flown in {sim} through "
-              f"the `{settings.client}` client; control `{loop.control}`, preset `{loop.preset}` (mosaic "
-              f"{loop.mosaic_mode} {loop.mosaic_size} px, JPEG quality {loop.mosaic_quality}), seed {settings.seed}, "
-              f"at most {loop.max_steps} policy steps. SR, OSR and SPL in percent, NE in metres (to the end of the "
-              "ground-truth path), as the TravelUAV metric script computes them; `n` counts the scored episodes.", ""]
+              f"the `{settings.client}` client; control `{loop.control}`, seed {settings.seed}, at most "
+              f"{loop.max_steps} policy steps; each policy's inputs under Inputs. SR, OSR and SPL in percent, NE in "
+              "metres (to the end of the ground-truth path), as the TravelUAV metric script computes them; `n` counts "
+              "the scored episodes.", ""]
     for s in splits:
         lines += [f"## {SPLIT_LABELS[s]}", "", *_table(results, lambda m, s=s: m["splits"][s]), ""]
     if len(splits) > 1:
@@ -79,13 +90,18 @@ def write_report(out: Path, results: Sequence[Any], episodes: Sequence[EpisodeSo
         lines += [f"- {name} {row['episode_id']}: {row['errors']}" for name, row in errors]
     lines += ["", "## Plots", ""]
     lines += [f"![{title}]({PLOTS}/{name})" for name, title in plots]
+    lines += ["", "## Inputs", "",
+              "What each policy was shown, built by the curation's own functions with these settings of its config: "
+              "a checkpoint's are those of the runs it was trained on, a baseline's the defaults.", "",
+              *_inputs_table(results)]
     lines += ["", "## Policies", ""]
     for r in results:
         desc = ", ".join(f"{k} {v}" for k, v in r.describe.items() if k not in ("name",))
         lines.append(f"- **{r.name}**: {desc}")
     lines += ["", "## Rules", "",
-              "- Each step: front + down views -> the curation's 224x224 mosaic; the hint from the pose and the target "
-              "and the curation's prompt; the policy's text parsed with the labels' codec.",
+              "- Each step: front + down views -> the curation's mosaic; the hint from the pose and the target and the "
+              "curation's prompt with the object description its seed chooses; the policy's text parsed with the "
+              "labels' codec in the policy's preset.",
               "- Landing: LAND in the text, or an action within one bin of `00 49 49` on every axis; the episode ends "
               f"at the landing decision. Success: landed within {SUCCESS_M:g} m (3D, inclusive) of the target.",
               f"- Oracle: a logged position strictly within {SUCCESS_M:g} m of the target (the benchmark tests its "

@@ -20,7 +20,7 @@ import multiprocessing
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,14 +28,14 @@ import polars as pl
 from tqdm import tqdm
 
 from aerialvla.actions import preset as action_space
-from aerialvla.config import resolve
 from aerialvla.errors import ConfigError, PolicyFailure, SimulatorError
 from aerialvla.eval import client as sim_client
-from aerialvla.eval.episodes import SPLIT_LABELS, EpisodeSource, land_rate, select_episodes
-from aerialvla.eval.loop import Flight, LoopSettings, fly
+from aerialvla.eval.episodes import SPLIT_LABELS, EpisodeSource, land_rate, select_episodes, with_description_seed
+from aerialvla.eval.loop import Flight, LoopSettings, fly, loop_settings
 from aerialvla.eval.metrics import navigation_error, policy_metrics, spl_score
 from aerialvla.eval.results import PolicyOutput, folder_name
 from aerialvla.eval.servers import EmbeddedServer
+from aerialvla.inputs import DEFAULT_PRESET, InputSettings
 from aerialvla.policy import BASELINES, Policy, PolicySpecError, check_decode, load_policy
 from aerialvla.trajectory import path_length
 from pipeline.atomic import write_json_atomic, write_parquet_atomic
@@ -47,7 +47,7 @@ SERVERS_PER_WORKER = 3  # embedded servers a worker keeps running (least recentl
 
 @dataclass(frozen=True)
 class EvalSettings:
-    loop: LoopSettings
+    loop: LoopSettings  # one policy's: its inputs' mosaic and preset
     seed: int = 0
     airsim: tuple[str, int] | None = None  # None: embedded servers
     client: str = "cosysairsim"
@@ -62,9 +62,23 @@ class Task:
     eval_dir: Path
     policy_name: str
     episode: EpisodeSource
-    settings: EvalSettings
+    settings: EvalSettings  # its policy's
     fingerprint: str
     seed: int
+
+
+@dataclass(frozen=True)
+class PolicyPlan:
+    """One policy's part of an evaluation, decided (and its folder prepared) before anything flies."""
+
+    spec: str | None  # None: a policy object
+    policy: Policy
+    describe: dict[str, Any]
+    inputs: InputSettings
+    episodes: list[EpisodeSource]  # naming the descriptions its inputs' seed chooses
+    settings: EvalSettings  # with its inputs' loop
+    output: PolicyOutput
+    config_hash: str
 
 
 @dataclass
@@ -74,6 +88,7 @@ class PolicyResult:
     rows: list[dict[str, Any]]
     metrics: dict[str, Any]
     output: PolicyOutput
+    inputs: InputSettings  # what it was flown with
     reused: int = 0
     flown: int = 0
 
@@ -249,9 +264,10 @@ def spec_options(spec: str, options: dict[str, Any]) -> dict[str, Any]:
     return {k: options[k] for k in keys if k in options}
 
 
-def resolve_policies(specs: list[str | Policy], preset: str, options: dict[str, Any],
+def resolve_policies(specs: list[str | Policy], preset: str | None, options: dict[str, Any],
                      airsim: tuple[str, int] | None) -> list[tuple[str | None, Policy]]:
-    """(spec or None for a policy object, loaded policy): checked here, before anything flies."""
+    """(spec or None for a policy object, loaded policy): checked here, before anything flies (a
+    checkpoint trained on another preset than `preset`, when given, among them)."""
     out: list[tuple[str | None, Policy]] = []
     for spec in specs:
         policy = spec if isinstance(spec, Policy) else load_policy(spec, preset=preset, **spec_options(spec, options))
@@ -265,14 +281,16 @@ def resolve_policies(specs: list[str | Policy], preset: str, options: dict[str, 
 
 
 def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list[str] | None = None,
-             per_split: int | None = None, control: str = "paper", preset: str = "paper", workers: int = 1,
+             per_split: int | None = None, control: str = "paper", preset: str | None = None, workers: int = 1,
              seed: int = 0, airsim: tuple[str, int] | None = None, client: str = "cosysairsim", rrd: bool = False,
              force: bool = False, spawn_areas: Path | None = None, progress: bool = True,
              max_steps: int = 200, connect_wait_s: float = 20.0, decode: str | None = None) -> list[PolicyResult]:
     """Evaluate `specs` (load_policy specs; Policy objects only with workers=1) on the episodes of
-    `source` and write EVAL=`out` (see results.py and report.py). `decode` replaces every checkpoint
-    policy's own decode rule (baselines ignore it). Raises the toolkit's named errors for bad input
-    before anything flies."""
+    `source` and write EVAL=`out` (see results.py and report.py). A checkpoint flies with the input
+    settings it was trained on (`Policy.inputs`: its mosaic, description seed and action preset),
+    the baselines with the default curation config of `preset` (default: the curation's), which a
+    checkpoint must match when given. `decode` replaces every checkpoint policy's own decode rule
+    (baselines ignore it). Raises the toolkit's named errors for bad input before anything flies."""
     from aerialvla.eval.control import CONTROL_MODES
     from aerialvla.eval.report import write_report
 
@@ -280,10 +298,10 @@ def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list
         raise ConfigError(f"unknown control mode {control!r}; choose one of {', '.join(CONTROL_MODES)}")
     check_decode(decode)
     sim_client.client_package(client)  # the workers import it only once they fly
-    cfg = resolve({"preset": preset})
+    defaults = InputSettings.defaults(preset or DEFAULT_PRESET)
     episodes = select_episodes(source, splits=splits, per_split=per_split,
-                               description_seed=cfg["ingest"]["description_seed"], spawn_areas=spawn_areas)
-    options: dict[str, Any] = {"land_rate": land_rate(episodes, action_space(preset).land_frames)}
+                               description_seed=defaults.description_seed, spawn_areas=spawn_areas)
+    options: dict[str, Any] = {"land_rate": land_rate(episodes, action_space(defaults.preset).land_frames)}
     if decode is not None:
         options["decode"] = decode
     policies = resolve_policies(specs, preset, options, airsim)
@@ -291,37 +309,38 @@ def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list
         raise PolicySpecError("a policy object (not a spec) can only be evaluated with one worker")
     if airsim is not None:
         sim_client.connect(*airsim, client=client, wait_s=connect_wait_s).close()
-    m = cfg["mosaic"]
-    loop = LoopSettings(control=control, preset=preset, mosaic_size=m["size"], mosaic_mode=m["mode"],
-                        mosaic_quality=m["quality"], max_steps=max_steps)
-    settings = EvalSettings(loop=loop, seed=seed, airsim=airsim, client=client, rrd=rrd, connect_wait_s=connect_wait_s)
+    settings = EvalSettings(loop=loop_settings(defaults, control=control, max_steps=max_steps), seed=seed,
+                            airsim=airsim, client=client, rrd=rrd, connect_wait_s=connect_wait_s)
     selection = [e.episode_id for e in episodes]
     code = eval_code_version()
     out = Path(out)
     for _, policy in policies:  # before any policy's folder is written
         PolicyOutput(out, policy.name).check_folder()
-    prepared = []  # every policy's folder checked (and its config recorded) before anything flies
+    plans: list[PolicyPlan] = []  # every policy's folder checked (and its config recorded) before anything flies
     for spec, policy in policies:
         describe = policy.describe()
+        inputs = policy.inputs or defaults
+        flown = with_description_seed(episodes, inputs.description_seed)
+        own = replace(settings, loop=loop_settings(inputs, control=control, max_steps=max_steps))
         config = {
-            "policy": describe, "control": control, "preset": preset, "seed": seed, "max_steps": max_steps,
-            "mosaic": {k: m[k] for k in ("size", "mode", "quality")},
-            "description_seed": cfg["ingest"]["description_seed"],
+            "policy": describe, "control": control, "preset": inputs.preset, "seed": seed, "max_steps": max_steps,
+            "mosaic": {"size": inputs.mosaic_size, "mode": inputs.mosaic_mode, "quality": inputs.mosaic_quality},
+            "description_seed": inputs.description_seed,
             "simulator": f"airsim {airsim[0]}:{airsim[1]}" if airsim else "embedded", "client": client,
             "source": str(source), "source_id": stable_hash(str(Path(source).resolve())),
             "selection": {"splits": sorted({e.split for e in episodes}), "per_split": per_split,
                           "episodes": len(selection), "ids": stable_hash(selection)},
         }
         output = PolicyOutput(out, policy.name)
-        prepared.append((spec, policy, describe, output, output.prepare(config, episodes, force=force)))
+        plans.append(PolicyPlan(spec, policy, describe, inputs, flown, own, output,
+                                output.prepare(config, flown, force=force)))
     results: list[PolicyResult] = []
     pool = None
     try:
         if workers > 1:
             pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-        for spec, policy, describe, output, config_hash in prepared:
-            results.append(_evaluate_policy(spec, policy, describe, episodes, output, config_hash, code, settings,
-                                            options, out, pool, progress))
+        for plan in plans:
+            results.append(_evaluate_policy(plan, code, options, out, pool, progress))
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -330,15 +349,15 @@ def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list
     return results
 
 
-def _evaluate_policy(spec: str | None, policy: Policy, describe: dict[str, Any], episodes: list[EpisodeSource],
-                     output: PolicyOutput, config_hash: str, code: str, settings: EvalSettings,
-                     options: dict[str, Any], out: Path, pool: ProcessPoolExecutor | None,
-                     progress: bool) -> PolicyResult:
-    result = PolicyResult(policy.name, describe, [], {}, output)
+def _evaluate_policy(plan: PolicyPlan, code: str, options: dict[str, Any], out: Path,
+                     pool: ProcessPoolExecutor | None, progress: bool) -> PolicyResult:
+    spec, policy, describe, episodes, settings, output = (plan.spec, plan.policy, plan.describe, plan.episodes,
+                                                          plan.settings, plan.output)
+    result = PolicyResult(policy.name, describe, [], {}, output, plan.inputs)
     rows: dict[str, dict[str, Any]] = {}
     todo: list[Task] = []
     for e in episodes:
-        fingerprint = stable_hash({"config": config_hash, "episode": e.content(), "code": code})
+        fingerprint = stable_hash({"config": plan.config_hash, "episode": e.content(), "code": code})
         row = output.reusable(e, fingerprint)
         if row is not None:
             rows[e.episode_id] = {**row, "reused": True}
