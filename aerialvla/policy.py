@@ -10,6 +10,9 @@ Privileged baselines (the expert) also get the pose, the target and the episode'
 fills those fields only for a policy whose `privileged` is True, so a learned policy cannot lean
 on them by accident.
 
+A trained policy's `inputs` are the input settings of its training runs (`aerialvla.inputs`), which
+the closed loop builds its steps with; a baseline has none and flies with the evaluation's defaults.
+
 The implementations import this interface and nothing here imports them: the factory that builds
 one from a command-line spec is `aerialvla.eval.registry.load_policy`.
 """
@@ -18,12 +21,15 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from aerialvla.errors import AerialVLAError
 from aerialvla.traveluav import SceneObjectSpec
+
+if TYPE_CHECKING:
+    from aerialvla.inputs import InputSettings
 
 
 class PolicySpecError(AerialVLAError, ValueError):
@@ -56,7 +62,7 @@ class Observation:
     """What a policy sees at one step."""
 
     step: int  # 0-based policy step
-    image_jpeg: bytes  # the 224x224 front-over-down mosaic, encoded as the shards' `image` column
+    image_jpeg: bytes  # the front-over-down mosaic (224x224 by default), encoded as the shards' `image` column
     prompt: str  # the shards' prompt format, up to and including "Action: "
     hint: str  # the hint inside the prompt ("" when the target is overhead)
     # Privileged: filled only for policies with `privileged = True`.
@@ -76,6 +82,7 @@ class Policy(ABC):
 
     name: str
     privileged: bool = False
+    inputs: InputSettings | None = None  # the input settings it was trained on; None: the evaluation's defaults
 
     def reset(self, episode: Episode) -> None:  # noqa: B027 - optional hook
         """Called before an episode's first step."""

@@ -16,13 +16,18 @@ from aerialvla.policy import CheckpointError, Policy, PolicySpecError
 BASELINES = ("random", "fixed", "hint", "expert")
 
 
-def check_spec(spec: str) -> None:
-    """Refuse a spec that names neither a baseline nor an existing folder: cheap, so a command can
-    check its specs before it records or flies anything."""
+def check_spec(spec: str, preset: str | None = None) -> None:
+    """Refuse a spec that names neither a baseline nor an existing folder, or a checkpoint folder
+    trained on another action preset than `preset` (when given): cheap, so a command can check its
+    specs before it records or flies anything."""
     if spec.partition(":")[0] in BASELINES:
         return
     path = Path(spec)
     if path.is_dir():
+        if preset is not None:
+            from aerialvla.vla.checkpoint import checkpoint_inputs, read_meta
+
+            checkpoint_inputs(path, read_meta(path), preset)
         return
     if path.exists():
         raise CheckpointError(f"{spec} is a file, not a checkpoint folder")
@@ -42,9 +47,11 @@ def check_decode(rule: str | None) -> None:
         raise PolicySpecError(f"unknown decode rule {rule!r}; known: {', '.join(DECODE_RULES)}")
 
 
-def load_policy(spec: str, *, preset: str = "paper", **options: Any) -> Policy:
+def load_policy(spec: str, *, preset: str | None = None, **options: Any) -> Policy:
     """`random[:seed]`, `fixed`, `hint`, `expert`, or a checkpoint folder.
 
+    `preset`: the action space a baseline writes its text in (default: the curation's default
+    preset); a checkpoint flies its own and is refused when `preset` is given and another.
     `options` are passed to the baseline's constructor (for example the random baseline's
     `land_rate`), except `decode`: a checkpoint's decode rule instead of its own (baselines write
     their text directly and ignore it); a checkpoint carries the rest of its configuration."""
@@ -53,8 +60,9 @@ def load_policy(spec: str, *, preset: str = "paper", **options: Any) -> Policy:
     decode = options.pop("decode", None)
     if name in BASELINES:
         from aerialvla.eval.baselines import make_baseline
+        from aerialvla.inputs import DEFAULT_PRESET
 
-        return make_baseline(name, arg or None, preset=preset, **options)
+        return make_baseline(name, arg or None, preset=preset or DEFAULT_PRESET, **options)
     from aerialvla.vla.checkpoint import load_checkpoint_policy
 
     return load_checkpoint_policy(Path(spec), preset=preset, decode=decode)
