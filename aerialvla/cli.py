@@ -8,6 +8,7 @@ never show a traceback.
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 from pathlib import Path
 from typing import Annotated, Any, Optional
@@ -459,7 +460,7 @@ def _benchmark_recipe(cfg: Any, recipe: Any, out: Path, *, resume: bool, force: 
     (`vla.flywheel`); the last training's report."""
     from dataclasses import replace
 
-    from aerialvla.eval.dagger import collect
+    from aerialvla.eval.dagger import RoundMismatch, collect
     from aerialvla.vla.flywheel import RECIPE_FEATURES, run_recipe
     from aerialvla.vla.training import train as run_training
 
@@ -470,8 +471,17 @@ def _benchmark_recipe(cfg: Any, recipe: Any, out: Path, *, resume: bool, force: 
         typer.echo(m, err=True)
 
     def fly(policy: str, data: Path, *, round: int, beta: float, seed: int) -> None:
-        say(collect(policy, data, source=DEFAULT_TRAIN_DATA, workers=workers, progress=progress,
-                    settings_args=dict(round=round, beta=beta, seed=seed)).summary())
+        def record() -> Any:
+            return collect(policy, data, source=DEFAULT_TRAIN_DATA, workers=workers, progress=progress,
+                           settings_args=dict(round=round, beta=beta, seed=seed))
+
+        try:
+            report = record()
+        except RoundMismatch as e:  # data/dagger/round<r> is the recipe's own cache, never a user's folder
+            say(f"{e}: it is the toolkit's own cache, so it is recorded again")
+            shutil.rmtree(data)
+            report = record()
+        say(report.summary())
 
     def train_on(c: Any, runs: list[Path], to: Path) -> None:
         reports.append(run_training(c, runs, to, resume=resume, force=force, progress=progress, log=say))

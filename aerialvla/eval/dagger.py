@@ -27,7 +27,7 @@ import os
 import shutil
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +58,10 @@ TAKEOVER_STEPS = 5  # steps the expert flies after a collision, stuck or no prog
 MAX_RECOVERIES = 3
 
 
+class RoundMismatch(ConfigError):
+    """The round's folder holds a round of another configuration (policy, expert, recording, loop)."""
+
+
 @dataclass(frozen=True)
 class RoundSettings:
     """What one round is: recorded in `dagger.json` and in every trajectory's label file."""
@@ -70,6 +74,11 @@ class RoundSettings:
     source: str  # the episodes' source folder, as given
     loop: LoopSettings = field(default_factory=LoopSettings)
     decode: str | None = None  # the checkpoint's decoding rule, when overridden
+    # What makes the labels and the states: the expert's rule (its describe()) and the source's
+    # recording.json (which simulator and profile recorded the episodes). A round recorded by
+    # another expert or from another recording is another round, never resumed into this one.
+    labeller: dict[str, Any] = field(default_factory=dict)
+    recording: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.beta, float) and 0.0 <= self.beta <= 1.0):
@@ -79,7 +88,8 @@ class RoundSettings:
 
     def identity(self) -> dict[str, Any]:
         return {"format": FORMAT, "round": self.round, "beta": self.beta, "seed": self.seed, "parent": self.parent,
-                "loop": asdict(self.loop), "decode": self.decode}
+                "loop": asdict(self.loop), "decode": self.decode, "labeller": self.labeller,
+                "recording": self.recording}
 
     def load_learner(self) -> Policy:
         options = {"decode": self.decode} if self.decode else {}
@@ -336,7 +346,7 @@ def claim_round(out: Path, settings: RoundSettings) -> None:
         except (ValueError, OSError) as e:
             raise ConfigError(f"{path} does not parse ({e}); give another --out") from None
         if not isinstance(held, dict) or held.get("identity") != settings.identity():
-            raise ConfigError(f"{out} holds another DAgger configuration ({path}); give another --out")
+            raise RoundMismatch(f"{out} holds another DAgger configuration ({path}); give another --out")
         return
     if out.is_dir() and any(out.iterdir()):
         raise ConfigError(f"--out {out} is not empty and holds no {DAGGER_FILE}; give an empty or new folder")
@@ -421,6 +431,8 @@ def collect(policy: str, out: Path, *, source: Path, settings_args: dict[str, An
     check_decode(decode)
     settings = RoundSettings(parent=parent_hash(policy), policy=str(policy), source=str(source), decode=decode,
                              **settings_args)
+    settings = replace(settings, labeller=ExpertPolicy(preset=settings.loop.preset).describe(),
+                       recording=_recording(Path(source)))
     if settings.load_learner().privileged and settings.beta < 1.0:
         raise ConfigError(f"{policy} is privileged (it sees the pose): DAgger needs a policy that flies from the "
                           "images (only --beta 1, the expert alone, takes one)")
@@ -461,6 +473,13 @@ def collect(policy: str, out: Path, *, source: Path, settings_args: dict[str, An
     outcomes.sort(key=lambda o: o.episode_id)
     write_json_atomic(out / "round.json", {"identity": settings.identity(), "episodes": [asdict(o) for o in outcomes]})
     return RoundReport(out, settings, outcomes)
+
+
+def _recording(source: Path) -> dict[str, Any] | None:
+    from aerialvla.sim.simulate import RECORDING_FILE
+
+    path = source / RECORDING_FILE
+    return tu.read_json(path) if path.is_file() else None  # a source recorded elsewhere has none
 
 
 def _has_splits(source: Path) -> bool:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from evalkit import SEED, TINY
 from aerialvla import traveluav as tu
 from aerialvla.actions import action_text, preset, quantize
 from aerialvla.errors import ConfigError, LayoutError
-from aerialvla.eval.dagger import DAGGER_FILE, RoundSettings, check_episodes, collect, dagger_uuid
+from aerialvla.eval.dagger import DAGGER_FILE, RoundMismatch, RoundSettings, check_episodes, collect, dagger_uuid
 from aerialvla.eval.episodes import select_episodes
 from aerialvla.sim import simulate as sim
 
@@ -76,6 +77,30 @@ def test_another_configuration_is_refused_and_nothing_is_written(round_dir: Path
     held = (round_dir / DAGGER_FILE).read_bytes()
     with pytest.raises(ConfigError, match="another DAgger configuration"):
         collect("hint", round_dir, source=train_source, settings_args={**ARGS, "beta": 0.4}, workers=1, progress=False)
+    assert (round_dir / DAGGER_FILE).read_bytes() == held
+
+
+def test_another_expert_or_recording_is_another_round(round_dir: Path, train_source: Path, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """The labels come from the expert and the states from the recording: a round made by another
+    of either is never resumed into (the make train recipe then records its own cache again)."""
+    import aerialvla.eval.expert as expert
+
+    held = (round_dir / DAGGER_FILE).read_bytes()
+    assert json.loads(held)["identity"]["labeller"]["step_m"] == expert.STEP_M
+    monkeypatch.setattr(expert, "STEP_M", expert.STEP_M + 1.0)
+    with pytest.raises(RoundMismatch, match="another DAgger configuration"):
+        collect("hint", round_dir, source=train_source, settings_args=ARGS, workers=1, progress=False)
+    monkeypatch.undo()
+    other = tmp_path / "source"
+    shutil.copytree(train_source, other)
+    recording = other / sim.RECORDING_FILE
+    recording.write_text(recording.read_text().replace('"seed"', '"seed_"'))
+    mixed = tmp_path / "r1"
+    shutil.copytree(round_dir, mixed)
+    (mixed / DAGGER_FILE).write_text((round_dir / DAGGER_FILE).read_text().replace(str(train_source), str(other)))
+    with pytest.raises(RoundMismatch, match="another DAgger configuration"):
+        collect("hint", mixed, source=other, settings_args=ARGS, workers=1, progress=False)
     assert (round_dir / DAGGER_FILE).read_bytes() == held
 
 
