@@ -19,7 +19,7 @@ from aerialvla.actions import PRESETS, preset
 from aerialvla.errors import ConfigError
 from aerialvla.geofilter import YAW_RATE_SOURCES
 from aerialvla.ranges import number_problem
-from aerialvla.traveluav import LOG_PERIOD_S, image_step_s
+from aerialvla.traveluav.layout import LOG_PERIOD_S, image_step_s
 
 DEFAULTS: dict[str, Any] = {
     "name": None,  # dataset name; None -> the source folder's name

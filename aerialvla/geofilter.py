@@ -20,7 +20,7 @@ from typing import Any, Literal
 import numpy as np
 
 from aerialvla.errors import ConfigError
-from aerialvla.traveluav import decode_depth_m
+from aerialvla.traveluav.depth import decode_depth_m
 
 LATERAL_CLEAR = "lateral_clear"
 YawRateSource = Literal["step", "imu"]

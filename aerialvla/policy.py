@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from aerialvla.errors import AerialVLAError
-from aerialvla.traveluav import SceneObjectSpec
+from aerialvla.traveluav.layout import SceneObjectSpec
 
 if TYPE_CHECKING:
     from aerialvla.inputs import InputSettings

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from aerialvla.geometry import wrap_angle
-from aerialvla.traveluav import SpawnArea
+from aerialvla.traveluav.reader import SpawnArea
 
 EASY_MAX_PATH_M = 250.0  # the benchmark's rule: full ground-truth path length <= 250 m is easy
 

@@ -150,8 +150,9 @@ def realistic(dest: Path, n_trajectories: int, pool: int = 60) -> Path:
     from a pool of distinct ~55 KB PNGs, tiny PNGs for the other views and the depth maps (no frame
     is a filter candidate, so the filter reads none), five log records per frame, flying north at
     2 m/s towards a target straight ahead."""
-    from aerialvla import traveluav as tu
     from aerialvla.geometry import quat_from_euler
+    from aerialvla.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_PERIOD_S, depth_dir
+    from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
 
     shutil.rmtree(dest, ignore_errors=True)
     rng = np.random.default_rng(0)
@@ -161,24 +162,24 @@ def realistic(dest: Path, n_trajectories: int, pool: int = 60) -> Path:
         cv2.imwrite(str(views / f"{i}.png"), _scene(rng))
     cv2.imwrite(str(views / "small.png"), np.zeros((256, 256, 3), np.uint8))
     cv2.imwrite(str(views / "depth.png"), np.full((256, 256), 200, np.uint8))
-    ticks = (FRAMES_PER_TRAJECTORY - 1) * tu.IMAGE_EVERY + 1
+    ticks = (FRAMES_PER_TRAJECTORY - 1) * IMAGE_EVERY + 1
     for t in range(n_trajectories):
-        w = tu.TrajectoryWriter(dest, f"Map{t % 4}", f"traj-{t:04d}")
+        w = TrajectoryWriter(dest, f"Map{t % 4}", f"traj-{t:04d}")
         for tick in range(ticks):
-            s = tick * tu.LOG_PERIOD_S
-            w.write_log(tick, tu.make_log_record(
+            s = tick * LOG_PERIOD_S
+            w.write_log(tick, make_log_record(
                 tick, (2.0 * s, 0.0, -20.0), quat_from_euler(0.0, 0.0, 0.0), linear_velocity=(2.0, 0.0, 0.0),
                 imu_angular_velocity=(0.0, 0.0, 0.0), imu_linear_acceleration=(0.0, 0.0, -9.81)))
-            if tick % tu.IMAGE_EVERY:
+            if tick % IMAGE_EVERY:
                 continue
-            k = (t * FRAMES_PER_TRAJECTORY + tick // tu.IMAGE_EVERY) * 2
-            for cam in tu.CAMERAS:
+            k = (t * FRAMES_PER_TRAJECTORY + tick // IMAGE_EVERY) * 2
+            for cam in CAMERAS:
                 src = {"frontcamera": f"{k % pool}.png", "downcamera": f"{(k + 1) % pool}.png"}.get(cam, "small.png")
                 (w.dir / cam).mkdir(parents=True, exist_ok=True)
                 os.link(views / src, w.dir / cam / f"{tick:06d}.png")
             for cam in ("leftcamera", "rightcamera"):
-                (w.dir / tu.depth_dir(cam)).mkdir(parents=True, exist_ok=True)
-                os.link(views / "depth.png", w.dir / tu.depth_dir(cam) / f"{tick:06d}.png")
+                (w.dir / depth_dir(cam)).mkdir(parents=True, exist_ok=True)
+                os.link(views / "depth.png", w.dir / depth_dir(cam) / f"{tick:06d}.png")
         w.write_mark("target_car", (500.0, 0.0, 0.0))
         w.write_descriptions(["a red car"])
     shutil.rmtree(views)  # the links keep the files

@@ -26,7 +26,8 @@ from aerialvla.geometry import quat_from_euler
 from aerialvla.hints import hint_at
 from aerialvla.mosaic import mosaic_jpeg
 from aerialvla.prompt import build_prompt
-from aerialvla.traveluav import EvalEpisodeWriter, decode_png
+from aerialvla.traveluav.benchmark_results import EvalEpisodeWriter
+from aerialvla.traveluav.png import decode_png
 
 ACTION = "58 49 49"  # 2.96 m forward, level, no turn
 

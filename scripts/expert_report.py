@@ -20,27 +20,29 @@ from pathlib import Path
 
 import numpy as np
 
-from aerialvla import traveluav as tu
 from aerialvla.geofilter import FilterParams, decide
 from aerialvla.hints import bearing_deg
 from aerialvla.sim.maps import DEFAULT_MAPS, style_of
 from aerialvla.sim.simulate import EpisodeProfile, simulate
+from aerialvla.traveluav.layout import CAMERAS, LOG_DIR, depth_dir
+from aerialvla.traveluav.png import decode_png
+from aerialvla.traveluav.reader import list_ticks, parse_log_record, read_json, read_mark_target
 
 EASY_MAX_M = 250.0
 
 
 def analyse(traj_dir: Path, params: FilterParams) -> dict:
-    _, target = tu.read_mark_target(traj_dir)
-    logs = tu.list_ticks(traj_dir / tu.LOG_DIR, ".json")
-    ticks = {t: tu.parse_log_record(t, tu.read_json(paths[0])) for t, paths in sorted(logs.items())}
+    _, target = read_mark_target(traj_dir)
+    logs = list_ticks(traj_dir / LOG_DIR, ".json")
+    ticks = {t: parse_log_record(t, read_json(paths[0])) for t, paths in sorted(logs.items())}
     pos = np.array([ticks[t].position for t in sorted(ticks)])
     counts = {"frames": 0, "candidates": 0, "drops": 0, "evasions": 0}
-    for t in sorted(tu.list_ticks(traj_dir / tu.CAMERAS[0], ".png")):
+    for t in sorted(list_ticks(traj_dir / CAMERAS[0], ".png")):
         rec = ticks[t]
 
         def side_depth(side: str, t: int = t) -> np.ndarray:
-            data = (traj_dir / tu.depth_dir(f"{side}camera") / f"{t:06d}.png").read_bytes()
-            return tu.decode_png(data, grayscale=True)
+            data = (traj_dir / depth_dir(f"{side}camera") / f"{t:06d}.png").read_bytes()
+            return decode_png(data, grayscale=True)
 
         yaw_rate = rec.imu_angular_velocity[2] if rec.imu_angular_velocity is not None else None
         d = decide(bearing_deg(rec.position, rec.orientation, target), yaw_rate, side_depth, params)

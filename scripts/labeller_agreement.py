@@ -29,12 +29,12 @@ import pyarrow.parquet as pq
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from aerialvla import traveluav as tu  # noqa: E402
 from aerialvla.actions import AXES, N_BINS, preset, quantize, zero_bins  # noqa: E402
 from aerialvla.eval.episodes import select_episodes  # noqa: E402
 from aerialvla.eval.expert import ExpertPolicy  # noqa: E402
 from aerialvla.eval.loop import LoopSettings, policy_episode  # noqa: E402
 from aerialvla.sim.planner import NoPathError  # noqa: E402
+from aerialvla.traveluav.layout import IMAGE_EVERY  # noqa: E402
 
 PRESET = "paper"
 COLUMNS = ["traj_id", "frame", "bin_dx", "bin_dz", "bin_dpsi", "land", "split"]
@@ -117,7 +117,7 @@ def compare(source: Path, run: Path, *, max_trajectories: int | None = None) -> 
         if first_land is None:
             c.never_land.append(traj_id)
         elif demo_land:
-            c.land_lead.append((min(demo_land) - first_land) // tu.IMAGE_EVERY)
+            c.land_lead.append((min(demo_land) - first_land) // IMAGE_EVERY)
     return c
 
 

@@ -17,7 +17,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from aerialvla import traveluav as tu  # noqa: E402
+from aerialvla.traveluav.layout import IMAGE_EVERY  # noqa: E402
+from aerialvla.traveluav.reader import discover_trajectories, read_log_ticks, read_mark_target  # noqa: E402
 
 
 def main() -> None:
@@ -25,9 +26,9 @@ def main() -> None:
     ap.add_argument("recording", type=Path, help="a folder in the TravelUAV layout (MAP/UUID/ trajectories)")
     args = ap.parse_args()
     steps, heights = [], []
-    for ref in tu.discover_trajectories(args.recording):
-        _, target = tu.read_mark_target(ref.path)
-        ticks = [t for t in tu.read_log_ticks(ref.path) if t.tick % tu.IMAGE_EVERY == 0]
+    for ref in discover_trajectories(args.recording):
+        _, target = read_mark_target(ref.path)
+        ticks = [t for t in read_log_ticks(ref.path) if t.tick % IMAGE_EVERY == 0]
         d = np.linalg.norm(np.array([t.position for t in ticks]) - np.array(target), axis=1)
         falls = np.nonzero(np.diff(d) < 0)[0]
         steps.append(int(falls[0]) + 1 if len(falls) else len(d))

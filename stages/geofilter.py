@@ -12,7 +12,7 @@ import polars as pl
 
 from aerialvla.errors import FrameInputError
 from aerialvla.geofilter import FilterParams, decide
-from aerialvla.traveluav import read_depth_counts, scan_depth_folder
+from aerialvla.traveluav.reader import read_depth_counts, scan_depth_folder
 from pipeline.parts import STAGE_MANIFEST
 from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, by_frame, part

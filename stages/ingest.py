@@ -22,11 +22,25 @@ from typing import Any
 
 import polars as pl
 
-from aerialvla import traveluav as tu
 from aerialvla.actions import is_terminal, step_yaw_rate
 from aerialvla.errors import LayoutError
 from aerialvla.geometry import quat_norm, yaw_of
 from aerialvla.trajectory import choose_description, difficulty as difficulty_of, instantaneous_yaw_rates, path_length, snap_target
+from aerialvla.traveluav.layout import CAMERAS, EXPERT_LABELS_FILE, IMAGE_EVERY, LOG_DIR, ExpertLabel, image_step_s
+from aerialvla.traveluav.png import read_png_header
+from aerialvla.traveluav.reader import (
+    LogTick,
+    SpawnArea,
+    TickFile,
+    is_inside,
+    leaves_root,
+    parse_log_record,
+    read_descriptions,
+    read_expert_labels,
+    read_json,
+    read_mark_target,
+    scan_ticks,
+)
 from pipeline.atomic import write_parquet_atomic
 from pipeline.hashing import stable_hash
 from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Task, TaskResult
@@ -122,7 +136,7 @@ class IngestStage(CurationStage):
             return TaskResult(_frame([]), {"trajectory": base | _traj_fields(QUARANTINED, p["error"], p["error_detail"], 0, 0)})
         frames = _discover_frames(traj_dir)
         try:
-            if not tu.is_inside(ctx.source_root, Path(traj_dir)):
+            if not is_inside(ctx.source_root, Path(traj_dir)):
                 raise Quarantine("path_escapes_root", f"{p['rel']} resolves outside the source root")
             rows, traj, labelled = _ingest(traj_dir, ctx, task, frames, cfg, land_frames)
         except Quarantine as q:
@@ -166,22 +180,22 @@ def _frame(rows: list[dict[str, Any]]) -> pl.DataFrame:
     return pl.DataFrame({k: [r.get(k) for r in rows] for k in SCHEMA}, schema=SCHEMA)  # rows come in frame order
 
 
-def _discover_frames(traj_dir: str) -> dict[int, dict[str, list[tu.TickFile]]]:
+def _discover_frames(traj_dir: str) -> dict[int, dict[str, list[TickFile]]]:
     """tick -> {camera: [files]} over the RGB folders (a tick is a frame if any view has it)."""
-    frames: dict[int, dict[str, list[tu.TickFile]]] = {}
-    for cam in tu.CAMERAS:
-        for tick, files in tu.scan_ticks(os.path.join(traj_dir, cam), ".png").items():
+    frames: dict[int, dict[str, list[TickFile]]] = {}
+    for cam in CAMERAS:
+        for tick, files in scan_ticks(os.path.join(traj_dir, cam), ".png").items():
             frames.setdefault(tick, {})[cam] = files
     return frames
 
 
-def _check_image(f: tu.TickFile, cam: str, root: Path, size: tuple[int, int]) -> tuple[str, str] | None:
+def _check_image(f: TickFile, cam: str, root: Path, size: tuple[int, int]) -> tuple[str, str] | None:
     """(reason, detail) when an RGB view cannot be used, from its header alone."""
     where = f"{cam}/{f.name}"
-    if tu.leaves_root(root, f.path, is_link=f.is_link):
+    if leaves_root(root, f.path, is_link=f.is_link):
         return "path_escapes_root", f"{f.name} in {cam}/ resolves outside the source root"
     try:
-        h = tu.read_png_header(f.path)
+        h = read_png_header(f.path)
     except LayoutError as e:
         return "bad_image", f"{where}: {e}"
     except OSError as e:
@@ -193,20 +207,20 @@ def _check_image(f: tu.TickFile, cam: str, root: Path, size: tuple[int, int]) ->
     return None
 
 
-def _read_logs(traj_dir: str, root: Path) -> tuple[dict[int, tu.LogTick], dict[int, tuple[str, str]]]:
+def _read_logs(traj_dir: str, root: Path) -> tuple[dict[int, LogTick], dict[int, tuple[str, str]]]:
     """Parsed log ticks, and per-tick errors (reason, detail) for the ones that cannot be used."""
-    good: dict[int, tu.LogTick] = {}
+    good: dict[int, LogTick] = {}
     bad: dict[int, tuple[str, str]] = {}
-    for tick, files in sorted(tu.scan_ticks(os.path.join(traj_dir, tu.LOG_DIR), ".json").items()):
+    for tick, files in sorted(scan_ticks(os.path.join(traj_dir, LOG_DIR), ".json").items()):
         if len(files) > 1:
             bad[tick] = ("duplicate_frame", f"log tick {tick} has {len(files)} files: {sorted(f.name for f in files)}")
             continue
         f = files[0]
-        if tu.leaves_root(root, f.path, is_link=f.is_link):
+        if leaves_root(root, f.path, is_link=f.is_link):
             bad[tick] = ("path_escapes_root", f"log/{f.name} resolves outside the source root")
             continue
         try:
-            rec = tu.read_json(f.path)
+            rec = read_json(f.path)
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             bad[tick] = ("log_unparsable", f"log/{f.name}: {e}")
             continue
@@ -214,7 +228,7 @@ def _read_logs(traj_dir: str, root: Path) -> tuple[dict[int, tu.LogTick], dict[i
             bad[tick] = ("log_unparsable", f"log/{f.name}: {e.strerror}")
             continue
         try:
-            good[tick] = tu.parse_log_record(tick, rec)
+            good[tick] = parse_log_record(tick, rec)
         except LayoutError as e:
             bad[tick] = ("log_fields", f"log/{f.name}: {e}")
     # The 'frame' field must name the tick of its file, and timestamps must increase with it.
@@ -234,7 +248,7 @@ def _read_logs(traj_dir: str, root: Path) -> tuple[dict[int, tu.LogTick], dict[i
     return good, bad
 
 
-def _pose_error(lt: tu.LogTick, tol: float) -> tuple[str, str] | None:
+def _pose_error(lt: LogTick, tol: float) -> tuple[str, str] | None:
     if not all(math.isfinite(v) for v in lt.position):
         return "invalid_position", f"position {list(lt.position)} is not finite"
     if not all(math.isfinite(v) for v in lt.orientation):
@@ -247,29 +261,29 @@ def _pose_error(lt: tu.LogTick, tol: float) -> tuple[str, str] | None:
     return None
 
 
-def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[str, list[tu.TickFile]]],
+def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[str, list[TickFile]]],
             cfg: Mapping[str, Any], land_frames: int
             ) -> tuple[list[dict[str, Any]], dict[str, Any], dict[str, Any] | None]:
     p = task.payload
     folder = Path(traj_dir)
     try:
-        object_name, target = tu.read_mark_target(folder)
+        object_name, target = read_mark_target(folder)
     except LayoutError as e:
         raise Quarantine("missing_target", str(e)) from None
     try:
-        descriptions = tu.read_descriptions(folder)
+        descriptions = read_descriptions(folder)
     except LayoutError as e:
         raise Quarantine("no_description", str(e)) from None
     try:
-        addition = tu.read_expert_labels(folder)
+        addition = read_expert_labels(folder)
     except LayoutError as e:
         raise Quarantine("bad_expert_labels", str(e)) from None
     if not frames:
         raise Quarantine("too_few_frames", "no image frames found in any camera folder")
-    target = snap_target(target, [tu.SpawnArea(**a) for a in p.get("spawn_areas", [])])
+    target = snap_target(target, [SpawnArea(**a) for a in p.get("spawn_areas", [])])
     d_index = choose_description(descriptions, cfg["description_seed"], task.key)
     dt = float(cfg["log_period_s"])
-    step_s = tu.image_step_s(dt)
+    step_s = image_step_s(dt)
     size = tuple(cfg["image_size"])
     tol = float(cfg["quaternion_tolerance"])
 
@@ -313,7 +327,7 @@ def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[s
     for i, r in enumerate(anchors):
         r["frames_after"] = after = len(anchors) - 1 - i
         r["terminal"] = is_terminal(after, land_frames)
-        t1 = r["frame"] + tu.IMAGE_EVERY
+        t1 = r["frame"] + IMAGE_EVERY
         nxt = poses.get(t1)
         if nxt is not None:
             r |= {"next_frame": t1, "next_px": nxt.position[0], "next_py": nxt.position[1], "next_pz": nxt.position[2],
@@ -343,7 +357,7 @@ def _ingest(traj_dir: str, ctx: RunContext, task: Task, frames: dict[int, dict[s
     return rows, traj, labelled
 
 
-def _apply_labels(anchors: list[dict[str, Any]], labels: Mapping[int, tu.ExpertLabel], step_s: float) -> None:
+def _apply_labels(anchors: list[dict[str, Any]], labels: Mapping[int, ExpertLabel], step_s: float) -> None:
     """A trajectory with the label addition (a DAgger round): every frame's action and LAND are
     the expert's answer for its state, not the motion flown after it (which may be the policy's),
     so no next pose is needed; a frame the addition does not label is dropped."""
@@ -354,14 +368,14 @@ def _apply_labels(anchors: list[dict[str, Any]], labels: Mapping[int, tu.ExpertL
             r["terminal"] = False
             if r["status"] == KEPT:
                 r |= {"status": DROPPED, "reason": NO_EXPERT_LABEL,
-                      "detail": f"{tu.EXPERT_LABELS_FILE} has no label for tick {r['frame']}"}
+                      "detail": f"{EXPERT_LABELS_FILE} has no label for tick {r['frame']}"}
             continue
         dx, dz, dpsi = label.action
         r |= {"terminal": label.land, "label_dx": dx, "label_dz": dz, "label_dpsi": dpsi,
               "yaw_rate_step": 0.0 if label.land else dpsi / step_s}
 
 
-def _pose_columns(lt: tu.LogTick, yaw: float, rate: tuple[float, str]) -> dict[str, Any]:
+def _pose_columns(lt: LogTick, yaw: float, rate: tuple[float, str]) -> dict[str, Any]:
     x, y, z = lt.position
     n = quat_norm(lt.orientation)
     qx, qy, qz, qw = (v / n for v in lt.orientation)
@@ -369,7 +383,7 @@ def _pose_columns(lt: tu.LogTick, yaw: float, rate: tuple[float, str]) -> dict[s
             "yaw": yaw, "yaw_rate_imu": rate[0], "yaw_rate_imu_source": rate[1]}
 
 
-def _view_error(views: dict[str, list[tu.TickFile]], tick: int, missing_cams: list[str], root: Path,
+def _view_error(views: dict[str, list[TickFile]], tick: int, missing_cams: list[str], root: Path,
                 size: tuple[int, int]) -> tuple[str, str] | None:
     if missing_cams:
         return "missing_camera", f"{', '.join(c + '/' for c in missing_cams)} folder is missing"
@@ -385,6 +399,6 @@ def _view_error(views: dict[str, list[tu.TickFile]], tick: int, missing_cams: li
     return None
 
 
-def _view_files(views: dict[str, list[tu.TickFile]]) -> dict[str, str]:
+def _view_files(views: dict[str, list[TickFile]]) -> dict[str, str]:
     """Relative names of the two views the mosaic reads (the file found, whatever its padding)."""
     return {f"{cam[:-6]}_png": f"{cam}/{views[cam][0].name}" for cam in (FRONT, DOWN) if len(views.get(cam, [])) == 1}

@@ -9,7 +9,7 @@ import polars as pl
 
 from aerialvla.errors import LayoutError
 from aerialvla.mosaic import mosaic_jpeg
-from aerialvla.traveluav import decode_png
+from aerialvla.traveluav.png import decode_png
 from pipeline.stage import KEPT, QUARANTINED, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, part
 

@@ -12,8 +12,9 @@ import os
 from pathlib import Path
 from typing import Any
 
-from aerialvla import traveluav as tu
 from aerialvla.errors import LayoutError
+from aerialvla.traveluav.reader import SpawnArea, discover_trajectories, read_spawn_objects
+from aerialvla.traveluav.splits import SPLIT_FILES, read_split_files, split_of_trajectories
 from pipeline.hashing import task_id
 from pipeline.stage import RunContext, Task
 
@@ -21,7 +22,7 @@ NO_SPLIT_FILES = "train"  # a user's own flights with no split files: all traini
 UNLISTED = "unassigned"  # split files given, but none names this trajectory
 
 
-_tables: dict[tuple[Any, ...], tuple[dict[str, list[str]], dict[str, list[tu.SpawnArea]]]] = {}
+_tables: dict[tuple[Any, ...], tuple[dict[str, list[str]], dict[str, list[SpawnArea]]]] = {}
 
 
 def _stat(path: Path) -> tuple[int, int] | None:
@@ -32,14 +33,14 @@ def _stat(path: Path) -> tuple[int, int] | None:
     return st.st_mtime_ns, st.st_size
 
 
-def _read_tables(splits_dir: Path, spawn_areas: Path | None) -> tuple[dict[str, list[str]], dict[str, list[tu.SpawnArea]]]:
+def _read_tables(splits_dir: Path, spawn_areas: Path | None) -> tuple[dict[str, list[str]], dict[str, list[SpawnArea]]]:
     """Split names and spawn points, parsed once per process while the files are unchanged (every
     stage plans from them, and the benchmark's split files list 420k frames)."""
-    key = (str(splits_dir), *(_stat(splits_dir / f) for f in tu.SPLIT_FILES.values()),
+    key = (str(splits_dir), *(_stat(splits_dir / f) for f in SPLIT_FILES.values()),
            str(spawn_areas), spawn_areas and _stat(spawn_areas))
     if key not in _tables:
         _tables.clear()
-        _tables[key] = (tu.read_split_files(splits_dir), tu.read_spawn_objects(spawn_areas) if spawn_areas else {})
+        _tables[key] = (read_split_files(splits_dir), read_spawn_objects(spawn_areas) if spawn_areas else {})
     return _tables[key]
 
 
@@ -48,11 +49,11 @@ def plan_sources(ctx: RunContext) -> list[Task]:
     splits_dir = Path(ctx.inputs["splits_dir"]) if ctx.inputs.get("splits_dir") else root
     spawn_file = ctx.inputs.get("spawn_areas")
     split_names, spawn = _read_tables(splits_dir, Path(spawn_file) if spawn_file else None)
-    split_of = tu.split_of_trajectories(split_names)
+    split_of = split_of_trajectories(split_names)
 
     tasks: list[Task] = []
     found: set[str] = set()
-    for ref in tu.discover_trajectories(root):
+    for ref in discover_trajectories(root):
         found.add(ref.traj_id)
         split = split_of.get(ref.traj_id, UNLISTED if split_names else NO_SPLIT_FILES)
         payload = {"map": ref.map, "uuid": ref.uuid, "rel": ref.traj_id, "split": split,
@@ -78,5 +79,5 @@ def check_source(root: Path) -> None:
         raise LayoutError(f"source folder {root} does not exist")
     if not root.is_dir():
         raise LayoutError(f"source {root} is a file; give the folder holding the <Map>/<uuid>/ folders")
-    if not any(True for _ in tu.discover_trajectories(root)):
+    if not any(True for _ in discover_trajectories(root)):
         raise LayoutError(f"source folder {root} holds no <Map>/<uuid>/ trajectory folders (expected the TravelUAV layout)")

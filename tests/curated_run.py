@@ -18,8 +18,8 @@ from pathlib import Path
 from factory import test_config, write_trajectory
 from typer.testing import CliRunner
 
-from aerialvla import traveluav as tu
 from aerialvla.cli import app
+from aerialvla.traveluav.recording import write_split_files
 
 TRAJECTORIES = ("MapA/ahead", "MapA/gappy", "MapB/seen")  # export order: train first, then by traj_id
 KEPT_TICKS = {"MapA/ahead": [0, 5, 10, 15, 20, 25], "MapA/gappy": [0, 5, 20, 25], "MapB/seen": [0, 5, 10, 15, 20]}
@@ -30,7 +30,7 @@ def write_source(src: Path) -> None:
     write_trajectory(src, "MapA", "gappy", n_frames=6, speed=3.0, target=(0.0, 100.0, 0.0),
                      right_depth_m=lambda tick: 60.0 if tick in (10, 15) else 10.0)
     write_trajectory(src, "MapB", "seen", n_frames=5, speed=4.0, yaw=0.5, target=(80.0, -30.0, 0.0))
-    tu.write_split_files(src, {"train": [("MapA/ahead", 6), ("MapA/gappy", 6)], "test_seen": [("MapB/seen", 5)]})
+    write_split_files(src, {"train": [("MapA/ahead", 6), ("MapA/gappy", 6)], "test_seen": [("MapB/seen", 5)]})
 
 
 def curate(base: Path) -> Path:

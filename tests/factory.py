@@ -13,9 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from aerialvla import traveluav as tu
 from aerialvla.geometry import quat_from_euler
 from aerialvla.run_manifest import header
+from aerialvla.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_PERIOD_S
+from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
 
 SIZE = 64  # small views keep tests fast; the ingest is configured to expect this size
 
@@ -45,17 +46,17 @@ def write_trajectory(
     imu: bool = True,
     size: int = SIZE,
 ) -> Path:
-    w = tu.TrajectoryWriter(root, map_name, uuid)
-    ticks = (n_frames - 1) * tu.IMAGE_EVERY + 1
+    w = TrajectoryWriter(root, map_name, uuid)
+    ticks = (n_frames - 1) * IMAGE_EVERY + 1
     for tick in range(ticks):
-        t = tick * tu.LOG_PERIOD_S
+        t = tick * LOG_PERIOD_S
         psi = yaw + yaw_rate * t
         pos = (speed * t * math.cos(yaw), speed * t * math.sin(yaw), -altitude)
-        rec = tu.make_log_record(tick, pos, quat_from_euler(0.0, 0.0, psi),
+        rec = make_log_record(tick, pos, quat_from_euler(0.0, 0.0, psi),
                                  imu_angular_velocity=(0.0, 0.0, yaw_rate) if imu else None)
         w.write_log(tick, rec)
-        if tick % tu.IMAGE_EVERY == 0:
-            for i, cam in enumerate(tu.CAMERAS):
+        if tick % IMAGE_EVERY == 0:
+            for i, cam in enumerate(CAMERAS):
                 w.write_rgb(cam, tick, view(tick * 10 + i, size))
             for cam, d in (("leftcamera", left_depth_m), ("rightcamera", right_depth_m)):
                 metres = d(tick) if callable(d) else d

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from factory import write_trajectory
 
-from aerialvla import traveluav as tu
+from aerialvla.traveluav.recording import write_split_files
 
 # Seeded randomness on: the bearing noise and the description choice must not depend on workers.
 CONFIG = {"hints": {"bearing_noise_deg": 5.0, "noise_seed": 7}, "ingest": {"description_seed": 3}}
@@ -23,7 +23,7 @@ def dataset(root: Path) -> None:
         write_trajectory(root, ["MapA", "MapB"][i % 2], f"traj-{i:04d}", n_frames=5 + i, target=target,
                          left_depth_m=10.0 if kind == 2 else 60.0, descriptions=DESCRIPTIONS, speed=1.0 + i / 2)
     (root / "MapA" / "traj-0000" / "downcamera" / "000010.png").write_bytes(b"\x89PNG\r\n")  # quarantined at ingest
-    tu.write_split_files(root, {"train": [(f"MapA/traj-{i:04d}", 5 + i) for i in (0, 2, 4)] + [("MapB/traj-0001", 6)],
+    write_split_files(root, {"train": [(f"MapA/traj-{i:04d}", 5 + i) for i in (0, 2, 4)] + [("MapB/traj-0001", 6)],
                                 "test_seen": [("MapB/traj-0003", 8), ("MapB/traj-0005", 10)]})
 
 

@@ -19,8 +19,8 @@ import pyarrow.parquet as pq
 import pytest
 from factory import write_trajectory
 
-from aerialvla import traveluav as tu
 from aerialvla.mcap_io import read_mcap_summary
+from aerialvla.traveluav.recording import write_split_files
 from aerialvla.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
 from stages import STAGE_ORDER
@@ -161,11 +161,11 @@ def test_adding_and_removing_trajectories(make_run) -> None:
 def test_moving_a_trajectory_to_another_split(make_run) -> None:
     def with_splits(root: Path) -> None:
         three(root)
-        tu.write_split_files(root, {"train": [(t, 6) for t in TRAJS]})
+        write_split_files(root, {"train": [(t, 6) for t in TRAJS]})
 
     first = make_run(with_splits)
     assert sorted(first.manifest["splits"]) == ["train"]
-    tu.write_split_files(first.src, {"train": [("MapA/t0", 6), ("MapA/t2", 6)], "test_seen": [("MapA/t1", 6)]})
+    write_split_files(first.src, {"train": [("MapA/t0", 6), ("MapA/t2", 6)], "test_seen": [("MapA/t1", 6)]})
     second = make_run()
     assert sorted(shard_files(second.out)) == [
         "shards/mcap/test_seen/shard-00000.mcap", "shards/mcap/train/shard-00000.mcap", "shards/mcap/train/shard-00001.mcap",
@@ -243,7 +243,7 @@ def _many(root: Path) -> None:
         else:
             write_trajectory(root, "MapA", traj, n_frames=10)
     (root / "MapA" / "traj-0002" / "frontcamera" / "000010.png").write_bytes(b"")
-    tu.write_split_files(root, {"train": [(f"MapA/traj-{i:04d}", 10) for i in range(0, 20, 3)] +
+    write_split_files(root, {"train": [(f"MapA/traj-{i:04d}", 10) for i in range(0, 20, 3)] +
                                          [(f"MapB/traj-{i:04d}", 10) for i in range(1, 20, 3)],
                                 "test_seen": [(f"MapA/traj-{i:04d}", 10) for i in range(2, 20, 3)]})
 

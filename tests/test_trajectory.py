@@ -1,7 +1,7 @@
 import pytest
 
-from aerialvla.traveluav import SpawnArea
 from aerialvla.trajectory import EASY_MAX_PATH_M, choose_description, difficulty, path_length, snap_target, spawn_entry
+from aerialvla.traveluav.reader import SpawnArea
 
 
 def test_path_length_sums_3d_steps():

@@ -14,7 +14,7 @@ import pytest
 from conftest import execute
 from factory import write_trajectory
 
-from aerialvla import traveluav as tu
+from aerialvla.traveluav.recording import write_split_files
 
 # (map, uuid, yaw rate rad/s, target (N, E, D)); 6 image frames each (26 log ticks).
 TRAJECTORIES = (
@@ -44,7 +44,7 @@ def write_source(root: Path) -> None:
     for map_name, uuid, _, _ in TRAJECTORIES:
         key = f"{map_name}/{uuid}"
         entries["test_seen" if key == TEST_SEEN else "train"].append((key, N_FRAMES))
-    tu.write_split_files(root, entries)
+    write_split_files(root, entries)
 
 
 RUN_CONFIG = {"mosaic": {"size": 224}, "shards": {"frames_per_shard": 20}}

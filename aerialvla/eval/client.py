@@ -24,7 +24,8 @@ from typing import Any
 
 from aerialvla.errors import ConfigError, SimulatorError, SimulatorLost, SimulatorUnreachable
 from aerialvla.geometry import yaw_of
-from aerialvla.traveluav import SceneObjectSpec, make_log_record
+from aerialvla.traveluav.layout import SceneObjectSpec
+from aerialvla.traveluav.recording import make_log_record
 
 FRONT_CAMERA, DOWN_CAMERA = "FrontCamera", "DownCamera"  # the benchmark's settings.json names
 CAMERA_FOLDERS = {FRONT_CAMERA: "frontcamera", DOWN_CAMERA: "downcamera"}

@@ -13,7 +13,7 @@ Every flight is written in the TravelUAV layout (`<out>/<map>/<uuid>-r<round>/`:
 state sample, the five RGB and depth views at each step's state: front and down as the server sent
 them, the policy's own input, the others rendered by the same renderer from the same world and
 scene; mark, scene, descriptions) plus the label addition `expert_labels.json`
-(`traveluav.write_expert_labels`), which the ingest reads: the same curation then makes shards of
+(`traveluav.recording.write_expert_labels`), which the ingest reads: the same curation then makes shards of
 it (docs/dagger.md). `<out>/dagger.json` records the round's configuration; a folder holding
 another is refused, and a killed round resumes (finished trajectories are kept, byte-identical).
 """
@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from aerialvla import traveluav as tu
 from aerialvla.actions import dequantize, is_near_zero, parse_action_text, preset as action_space, quantize
 from aerialvla.errors import ConfigError, SimulatorError
 from aerialvla.eval import client as sim_client
@@ -48,7 +47,11 @@ from aerialvla.hints import hint_at
 from aerialvla.mosaic import mosaic_jpeg
 from aerialvla.policy import Observation, Policy
 from aerialvla.prompt import build_prompt
-from aerialvla.traveluav import decode_png
+from aerialvla.traveluav.layout import EXPERT_LABELS_FILE, IMAGE_EVERY, ExpertLabel
+from aerialvla.traveluav.png import decode_png
+from aerialvla.traveluav.reader import read_expert_labels, read_json
+from aerialvla.traveluav.recording import TrajectoryWriter, write_expert_labels
+from aerialvla.traveluav.splits import SPLIT_FILES
 from pipeline.atomic import write_json_atomic
 
 DAGGER_FILE = "dagger.json"
@@ -164,7 +167,7 @@ def _run(link: sim_client.AirSimLink, learner: Policy, teacher: ExpertPolicy, so
     takeover, recoveries, termination = 0, 0, "step_limit"
     window: list[tuple[tuple[float, float, float], float]] = [(start.position, math.dist(start.position, target))]
     for step in range(loop.max_steps):
-        tick = step * tu.IMAGE_EVERY
+        tick = step * IMAGE_EVERY
         now = states[-1]
         front, down = link.images()
         _, _, hint = hint_at(now.position, now.orientation, target)
@@ -212,7 +215,7 @@ def _run(link: sim_client.AirSimLink, learner: Policy, teacher: ExpertPolicy, so
             t0, takeover = last.time_ns, TAKEOVER_STEPS
             window = []
         states.append(last)
-        samples[tick + tu.IMAGE_EVERY] = last
+        samples[tick + IMAGE_EVERY] = last
         window.append((last.position, math.dist(last.position, target)))
         if takeover == 0 and _stalled(window):
             recoveries += 1
@@ -243,7 +246,7 @@ def write_dagger_trajectory(out_root: Path, source: EpisodeSource, uuid: str, fl
     final = out_root / source.map_name / uuid
     tmp_root = out_root / f".tmp-{uuid}"
     shutil.rmtree(tmp_root, ignore_errors=True)
-    writer = tu.TrajectoryWriter(tmp_root, source.map_name, uuid)
+    writer = TrajectoryWriter(tmp_root, source.map_name, uuid)
     t0 = flight.samples[0].time_ns
     for tick, s in sorted(flight.samples.items()):
         writer.write_log(tick, s.record(tick, t0))
@@ -273,8 +276,8 @@ def write_dagger_trajectory(out_root: Path, source: EpisodeSource, uuid: str, fl
                       end={"position": list(last.position), "orientation": list(last.orientation)})
     writer.write_descriptions(list(source.descriptions))
     writer.write_scene(list(source.scene))
-    tu.write_expert_labels(writer.dir, provenance,
-                           [tu.ExpertLabel(s.tick, s.label, s.land, s.actor) for s in flight.steps])
+    write_expert_labels(writer.dir, provenance,
+                           [ExpertLabel(s.tick, s.label, s.land, s.actor) for s in flight.steps])
     final.parent.mkdir(parents=True, exist_ok=True)
     os.replace(writer.dir, final)
     shutil.rmtree(tmp_root, ignore_errors=True)
@@ -332,7 +335,7 @@ def claim_round(out: Path, settings: RoundSettings) -> None:
     path = out / DAGGER_FILE
     if path.is_file():
         try:
-            held = tu.read_json(path)
+            held = read_json(path)
         except (ValueError, OSError) as e:
             raise ConfigError(f"{path} does not parse ({e}); give another --out") from None
         if not isinstance(held, dict) or held.get("identity") != settings.identity():
@@ -382,8 +385,8 @@ def _agreement(flight: DaggerFlight, space_name: str) -> dict[str, int]:
 def run_episode(out: Path, source: EpisodeSource, settings: RoundSettings) -> EpisodeOutcome:
     uuid = dagger_uuid(source.uuid, settings.round)
     final = out / source.map_name / uuid
-    if (final / tu.EXPERT_LABELS_FILE).is_file():
-        _, labels = tu.read_expert_labels(final)  # type: ignore[misc]
+    if (final / EXPERT_LABELS_FILE).is_file():
+        _, labels = read_expert_labels(final)  # type: ignore[misc]
         experts = sum(1 for l in labels.values() if l.actor == "expert")
         return EpisodeOutcome(source.episode_id, uuid, True, len(labels), experts, "reused", 0, {})
     if _W.learner is None:
@@ -464,4 +467,4 @@ def collect(policy: str, out: Path, *, source: Path, settings_args: dict[str, An
 
 
 def _has_splits(source: Path) -> bool:
-    return any((source / f).is_file() for f in tu.SPLIT_FILES.values())
+    return any((source / f).is_file() for f in SPLIT_FILES.values())

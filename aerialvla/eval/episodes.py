@@ -7,7 +7,7 @@ description (the curation's seeded choice), the ground truth (every log position
 length L, easy/hard, the end NE is measured to) and the split.
 
 Splits come from the source's split files with the curation's priority
-(`traveluav.split_of_trajectories`); the benchmark's mixed unseen file is refined by the metric
+(`traveluav.splits.split_of_trajectories`); the benchmark's mixed unseen file is refined by the metric
 script's own rule (Carla_Town03 / ModularPark are unseen maps, every other map an unseen object).
 A source without split files is one split, "all".
 """
@@ -20,12 +20,22 @@ from collections.abc import Collection, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from aerialvla import traveluav as tu
 from aerialvla.errors import LayoutError
 from aerialvla.geometry import quat_from_euler
 from aerialvla.sim.catalogue import asset_name
-from aerialvla.traveluav import SceneObjectSpec
 from aerialvla.trajectory import choose_description, difficulty, path_length, spawn_entry
+from aerialvla.traveluav.layout import IMAGE_EVERY, MARK_FILE, SCENE_FILE, SceneObjectSpec
+from aerialvla.traveluav.reader import (
+    SpawnArea,
+    TrajectoryRef,
+    discover_trajectories,
+    read_descriptions,
+    read_log_ticks,
+    read_mark,
+    read_scene,
+    read_spawn_objects,
+)
+from aerialvla.traveluav.splits import UNSEEN_SCENE_MAPS, read_split_files, split_of_trajectories
 
 TEST_SPLITS = ("test_seen", "test_unseen_object", "test_unseen_map")
 ALL = "all"  # the one split of a source without split files
@@ -109,7 +119,7 @@ def scene_from_mark(mark: dict) -> SceneObjectSpec:
                            scale=(1.0, 1.0, 1.0), is_target=True)
 
 
-def scene_from_spawn_area(mark_target: Sequence[float], areas: Sequence[tu.SpawnArea]) -> SceneObjectSpec:
+def scene_from_spawn_area(mark_target: Sequence[float], areas: Sequence[SpawnArea]) -> SceneObjectSpec:
     """The benchmark's spawn: the entry whose key (box min + (1, 1, 0.5)) is nearest mark.json's
     target, at the entry's object pose, asset and (uniform) scale."""
     a = spawn_entry(mark_target, areas)
@@ -117,21 +127,21 @@ def scene_from_spawn_area(mark_target: Sequence[float], areas: Sequence[tu.Spawn
                            scale=(a.scale, a.scale, a.scale), is_target=True)
 
 
-def load_episode(ref: tu.TrajectoryRef, split: str, *, description_seed: int,
-                 spawn_areas: dict[str, list[tu.SpawnArea]] | None = None) -> EpisodeSource:
+def load_episode(ref: TrajectoryRef, split: str, *, description_seed: int,
+                 spawn_areas: dict[str, list[SpawnArea]] | None = None) -> EpisodeSource:
     """Read and validate one source trajectory; LayoutError names the trajectory and the problem."""
     try:
-        ticks = tu.read_log_ticks(ref.path)
-        mark = tu.read_mark(ref.path)
-        descriptions = tuple(tu.read_descriptions(ref.path))
-        scene = tu.read_scene(ref.path)
+        ticks = read_log_ticks(ref.path)
+        mark = read_mark(ref.path)
+        descriptions = tuple(read_descriptions(ref.path))
+        scene = read_scene(ref.path)
         if scene is not None:
             scene = tuple(sorted(scene, key=lambda o: not o.is_target))  # stable: the target first
-            origin = tu.SCENE_FILE
+            origin = SCENE_FILE
         elif spawn_areas and spawn_areas.get(ref.map):
             scene, origin = (scene_from_spawn_area(mark["target"]["position"], spawn_areas[ref.map]),), "spawn-area table"
         else:
-            scene, origin = (scene_from_mark(mark),), tu.MARK_FILE
+            scene, origin = (scene_from_mark(mark),), MARK_FILE
     except LayoutError as e:
         raise LayoutError(f"episode source {ref.traj_id}: {e}") from None
     first = ticks[0]
@@ -141,22 +151,22 @@ def load_episode(ref: tu.TrajectoryRef, split: str, *, description_seed: int,
         descriptions=descriptions, description_index=choose_description(descriptions, description_seed, ref.traj_id),
         gt_ticks=tuple(t.tick for t in ticks), gt_positions=tuple(t.position for t in ticks),
         gt_orientations=tuple(t.orientation for t in ticks),
-        image_ticks=tuple(t.tick for t in ticks if t.tick % tu.IMAGE_EVERY == 0),
+        image_ticks=tuple(t.tick for t in ticks if t.tick % IMAGE_EVERY == 0),
     )
 
 
 def splits_of_source(source: Path) -> dict[str, str]:
     """`<Map>/<uuid>` -> split for every trajectory of `source` (see the module doc)."""
-    names = tu.read_split_files(source)
-    by_key = tu.split_of_trajectories(names)
+    names = read_split_files(source)
+    by_key = split_of_trajectories(names)
     out = {}
-    for ref in tu.discover_trajectories(source):
+    for ref in discover_trajectories(source):
         if not names:
             out[ref.traj_id] = ALL
             continue
         split = by_key.get(ref.traj_id, "unassigned")
         if split == "test_unseen":
-            split = "test_unseen_map" if ref.map in tu.UNSEEN_SCENE_MAPS else "test_unseen_object"
+            split = "test_unseen_map" if ref.map in UNSEEN_SCENE_MAPS else "test_unseen_object"
         out[ref.traj_id] = split
     return out
 
@@ -173,8 +183,8 @@ def select_episodes(source: Path, *, splits: Collection[str] | None = None, per_
     split_of = splits_of_source(source)
     if splits is None:
         splits = (ALL,) if set(split_of.values()) == {ALL} else TEST_SPLITS
-    table = tu.read_spawn_objects(spawn_areas) if spawn_areas is not None else None
-    refs = {r.traj_id: r for r in tu.discover_trajectories(source)}
+    table = read_spawn_objects(spawn_areas) if spawn_areas is not None else None
+    refs = {r.traj_id: r for r in discover_trajectories(source)}
     chosen: list[EpisodeSource] = []
     for split in splits:
         keys = sorted(k for k, s in split_of.items() if s == split)

@@ -39,7 +39,7 @@ from aerialvla.inputs import InputSettings
 from aerialvla.mosaic import mosaic_jpeg
 from aerialvla.policy import Episode, Observation, Policy
 from aerialvla.prompt import build_prompt
-from aerialvla.traveluav import decode_png
+from aerialvla.traveluav.png import decode_png
 
 MAX_STEPS = 200
 SUCCESS_M = 20.0

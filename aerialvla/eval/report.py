@@ -15,10 +15,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from aerialvla import traveluav as tu
 from aerialvla.eval.episodes import SPLIT_LABELS, EpisodeSource
 from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, SUCCESS_M
 from aerialvla.inputs import SETTINGS
+from aerialvla.traveluav.reader import read_log_ticks
 from pipeline.atomic import write_atomic, write_bytes_atomic
 
 PLOTS = "plots"
@@ -178,7 +178,7 @@ def _paths_panel(ax: Any, e: EpisodeSource, results: Sequence[Any], *, embedded:
         row = next((x for x in r.rows if x["episode_id"] == e.episode_id), None)
         if row is None or not row.get("folder"):
             continue
-        p = np.asarray([t.position for t in tu.read_log_ticks(r.output.results / row["folder"])])
+        p = np.asarray([t.position for t in read_log_ticks(r.output.results / row["folder"])])
         xs.append(p[:, 0])
         ys.append(p[:, 1])
         colour = _COLOURS[i % len(_COLOURS)]

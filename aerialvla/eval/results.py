@@ -26,11 +26,12 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from aerialvla import traveluav as tu
 from aerialvla.errors import EvalOutputError
 from aerialvla.eval.episodes import EpisodeSource
 from aerialvla.hints import hint_at
 from aerialvla.prompt import ACTION_PREFIX, build_prompt
+from aerialvla.traveluav.benchmark_results import EvalEpisodeWriter, write_merged_data
+from aerialvla.traveluav.reader import LogTick
 from pipeline.atomic import write_json_atomic
 from pipeline.hashing import stable_hash
 
@@ -99,7 +100,7 @@ class PolicyOutput:
             shutil.rmtree(self.staging)  # left by a killed run
         self.results.mkdir(parents=True, exist_ok=True)
         for e in episodes:
-            tu.write_merged_data(self.source_dir(e), _ticks(e), e.image_ticks, _instruction(e))
+            write_merged_data(self.source_dir(e), _ticks(e), e.image_ticks, _instruction(e))
         return config_hash
 
     def source_dir(self, episode: EpisodeSource) -> Path:
@@ -123,13 +124,13 @@ class PolicyOutput:
             return None
         return row
 
-    def episode_writer(self, episode: EpisodeSource) -> tu.EvalEpisodeWriter:
+    def episode_writer(self, episode: EpisodeSource) -> EvalEpisodeWriter:
         folder = self.staging / episode.uuid
         if folder.exists():
             shutil.rmtree(folder)
-        return tu.EvalEpisodeWriter(folder)
+        return EvalEpisodeWriter(folder)
 
-    def commit(self, episode: EpisodeSource, writer: tu.EvalEpisodeWriter | None, row: Mapping[str, Any],
+    def commit(self, episode: EpisodeSource, writer: EvalEpisodeWriter | None, row: Mapping[str, Any],
                fingerprint: str) -> None:
         """Replace every old folder of the episode by the staged one (none for an errored episode),
         then write its record: a kill in between leaves a folder without a record, flown again."""
@@ -155,8 +156,8 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
-def _ticks(e: EpisodeSource) -> list[tu.LogTick]:
-    return [tu.LogTick(t, None, p, q, None, None) for t, p, q in zip(e.gt_ticks, e.gt_positions, e.gt_orientations)]
+def _ticks(e: EpisodeSource) -> list[LogTick]:
+    return [LogTick(t, None, p, q, None, None) for t, p, q in zip(e.gt_ticks, e.gt_positions, e.gt_orientations)]
 
 
 def _instruction(e: EpisodeSource) -> str:

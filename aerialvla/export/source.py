@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 from aerialvla.config import config_image_step_s
 from aerialvla.errors import ExportError, ManifestError, ShardFormatError
 from aerialvla.run_manifest import RunManifest, run_file
-from aerialvla.traveluav import SPLIT_FILES
+from aerialvla.traveluav.splits import SPLIT_FILES
 
 def load_manifest(run: Path) -> RunManifest:
     """RUN/manifest.json, typed and version-checked: the one place an export reads it."""

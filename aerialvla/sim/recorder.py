@@ -1,4 +1,4 @@
-"""Record one expert episode in the TravelUAV layout (through `aerialvla.traveluav` only).
+"""Record one expert episode in the TravelUAV layout (through `aerialvla.traveluav.recording` only).
 
 The expert flies first, without cameras; only a successful flight (landed, no collision, within
 `MAX_LANDING_ERROR_M` of the target) is rendered and written, so failed attempts cost no
@@ -25,7 +25,8 @@ from aerialvla.sim.planner import NoPathError
 from aerialvla.sim.render import DEPTH_PERSPECTIVE, SCENE, render
 from aerialvla.sim.vehicle import Multirotor
 from aerialvla.sim.world import SceneObject, World
-from aerialvla.traveluav import IMAGE_EVERY, SceneObjectSpec, TrajectoryWriter, make_log_record
+from aerialvla.traveluav.layout import IMAGE_EVERY, SceneObjectSpec
+from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
 
 MAX_LANDING_ERROR_M = 20.0  # the benchmark's success radius
 IMU_NOISE_STD = 0.005  # rad/s and m/s^2: a little sensor noise, seeded per episode

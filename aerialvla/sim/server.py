@@ -43,7 +43,7 @@ from aerialvla.sim.render import DEPTH_PERSPECTIVE, DEPTH_PLANAR, SUPPORTED_IMAG
 from aerialvla.sim.rpc import RpcError, RpcServer
 from aerialvla.sim.vehicle import MAX_SPEED, CollisionInfo, Multirotor
 from aerialvla.sim.world import World
-from aerialvla.traveluav import encode_depth_uint8
+from aerialvla.traveluav.depth import encode_depth_uint8
 
 DEFAULT_PORT = 41451
 SERVER_VERSION = 4  # cosysairsim's getMinRequiredServerVersion() is 4 (AirSim 1.8.1's is 1)

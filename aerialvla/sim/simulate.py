@@ -55,7 +55,9 @@ from aerialvla.sim.maps import DEFAULT_MAPS, shared_world, style_of
 from aerialvla.sim.planner import endpoint_free
 from aerialvla.sim.recorder import EpisodeResult, EpisodeSpec, record_episode
 from aerialvla.sim.world import World
-from aerialvla.traveluav import CAMERAS, IMAGE_EVERY, LOG_DIR, list_ticks, write_split_files
+from aerialvla.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_DIR
+from aerialvla.traveluav.reader import list_ticks
+from aerialvla.traveluav.recording import write_split_files
 from pipeline.atomic import write_json_atomic
 from pipeline.hashing import source_fingerprint
 

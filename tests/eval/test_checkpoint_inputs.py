@@ -22,8 +22,8 @@ from aerialvla.mosaic import mosaic_jpeg
 from aerialvla.eval.registry import load_policy
 from aerialvla.policy import Observation, Policy
 from aerialvla.prompt import build_prompt
-from aerialvla.traveluav import decode_png
 from aerialvla.trajectory import choose_description
+from aerialvla.traveluav.png import decode_png
 from evalkit import tree
 
 WIDE = {"COLUMNS": "250", "TERM": "dumb", "NO_COLOR": "1"}

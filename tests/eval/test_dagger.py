@@ -12,12 +12,13 @@ import polars as pl
 import pytest
 from evalkit import SEED, TINY
 
-from aerialvla import traveluav as tu
 from aerialvla.actions import action_text, preset, quantize
 from aerialvla.errors import ConfigError, LayoutError
 from aerialvla.eval.dagger import DAGGER_FILE, RoundSettings, check_episodes, collect, dagger_uuid
 from aerialvla.eval.episodes import select_episodes
 from aerialvla.sim import simulate as sim
+from aerialvla.traveluav.layout import CAMERAS, EXPERT_LABELS_FILE, LOG_DIR, depth_dir
+from aerialvla.traveluav.reader import read_expert_labels
 
 ARGS = dict(round=1, beta=0.5, seed=3)
 
@@ -48,17 +49,17 @@ def test_round_records_every_state_with_the_expert_label(round_dir: Path, train_
     sources = sorted(e.uuid for e in select_episodes(train_source, splits=["train"]))
     assert [t.name for t in trajs] == sorted(dagger_uuid(u, 1) for u in sources)
     for traj in trajs:
-        provenance, labels = tu.read_expert_labels(traj)
+        provenance, labels = read_expert_labels(traj)
         assert provenance["round"] == 1 and provenance["beta"] == 0.5 and provenance["seed"] == 3
         assert provenance["parent"] == "hint" and provenance["source_trajectory"].startswith("LowTown/")
         ticks = sorted(labels)
         assert ticks == list(range(0, 5 * len(ticks), 5))  # one labelled state per step
-        for cam in tu.CAMERAS:  # every view and its depth at every labelled state
+        for cam in CAMERAS:  # every view and its depth at every labelled state
             assert sorted(int(p.stem) for p in (traj / cam).glob("*.png")) == ticks
-            assert sorted(int(p.stem) for p in (traj / tu.depth_dir(cam)).glob("*.png")) == ticks
-        logs = sorted(int(p.stem) for p in (traj / tu.LOG_DIR).glob("*.json"))
+            assert sorted(int(p.stem) for p in (traj / depth_dir(cam)).glob("*.png")) == ticks
+        logs = sorted(int(p.stem) for p in (traj / LOG_DIR).glob("*.json"))
         assert set(ticks) <= set(logs)
-        stamps = [json.loads((traj / tu.LOG_DIR / f"{t:06d}.json").read_text())["sensors"]["state"]["timestamp"]
+        stamps = [json.loads((traj / LOG_DIR / f"{t:06d}.json").read_text())["sensors"]["state"]["timestamp"]
                   for t in logs]
         assert stamps == sorted(set(stamps))  # strictly increasing: the ingest keeps every tick
         actors = {l.actor for l in labels.values()}
@@ -118,7 +119,7 @@ def test_curation_takes_the_expert_labels(round_dir: Path, tmp_path: Path) -> No
     shards = pl.read_parquet(sorted((run / "shards" / "parquet").rglob("*.parquet")))
     space = preset("paper")
     for traj in sorted((round_dir / "LowTown").iterdir()):
-        _, labels = tu.read_expert_labels(traj)
+        _, labels = read_expert_labels(traj)
         rows = shards.filter(pl.col("uuid") == traj.name)
         assert rows.height > 0
         for frame, text in zip(rows.get_column("frame").to_list(), rows.get_column("action_text").to_list()):
@@ -133,11 +134,11 @@ def test_bad_label_file_quarantines_the_trajectory(round_dir: Path, tmp_path: Pa
     import shutil
 
     shutil.copytree(traj, bad / "LowTown" / traj.name)
-    doc = json.loads((bad / "LowTown" / traj.name / tu.EXPERT_LABELS_FILE).read_text())
+    doc = json.loads((bad / "LowTown" / traj.name / EXPERT_LABELS_FILE).read_text())
     doc["frames"][0]["action"] = [0.0, "x", 0.0]
-    (bad / "LowTown" / traj.name / tu.EXPERT_LABELS_FILE).write_text(json.dumps(doc))
+    (bad / "LowTown" / traj.name / EXPERT_LABELS_FILE).write_text(json.dumps(doc))
     with pytest.raises(LayoutError, match="frame 0"):
-        tu.read_expert_labels(bad / "LowTown" / traj.name)
+        read_expert_labels(bad / "LowTown" / traj.name)
 
 
 @pytest.mark.parametrize("args, needles", [

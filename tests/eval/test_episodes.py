@@ -8,11 +8,12 @@ from pathlib import Path
 import pytest
 from factory import write_trajectory
 
-from aerialvla import traveluav as tu
 from aerialvla.errors import LayoutError
 from aerialvla.eval.episodes import land_rate, select_episodes
 from aerialvla.geometry import yaw_of
 from aerialvla.trajectory import choose_description
+from aerialvla.traveluav.layout import SCENE_FILE
+from aerialvla.traveluav.reader import read_descriptions, read_log_ticks, read_mark_target, read_scene
 
 
 def test_a_recording_gives_one_episode_per_test_split_with_its_whole_scene(tiny_source: Path):
@@ -20,12 +21,12 @@ def test_a_recording_gives_one_episode_per_test_split_with_its_whole_scene(tiny_
     assert [e.split for e in episodes] == ["test_seen", "test_unseen_object", "test_unseen_map"]
     for e in episodes:
         traj = tiny_source / e.episode_id
-        ticks = tu.read_log_ticks(traj)
+        ticks = read_log_ticks(traj)
         assert e.gt_positions == tuple(t.position for t in ticks) and e.start_position == ticks[0].position
         assert e.image_ticks == tuple(range(0, len(ticks), 5))
-        assert e.scene_origin == "scene_objects.json" and e.scene == tu.read_scene(traj) and len(e.scene) == 3
-        assert e.target.is_target and e.target.name == tu.read_mark_target(traj)[0]
-        descriptions = tu.read_descriptions(traj)
+        assert e.scene_origin == "scene_objects.json" and e.scene == read_scene(traj) and len(e.scene) == 3
+        assert e.target.is_target and e.target.name == read_mark_target(traj)[0]
+        descriptions = read_descriptions(traj)
         assert e.description == descriptions[choose_description(descriptions, 0, e.episode_id)]  # the curation's pick
     assert [e.split for e in select_episodes(tiny_source, splits=["test_unseen_map"])] == ["test_unseen_map"]
     with pytest.raises(LayoutError, match=r"unknown split\(s\) \['val'\]"):
@@ -38,7 +39,7 @@ def test_an_old_recording_without_a_scene_file_spawns_its_target_from_mark_json(
     shutil.copytree(tiny_source, tmp_path / "src")
     recorded = {e.episode_id: e.scene[0] for e in select_episodes(tmp_path / "src")}
     for key in recorded:
-        (tmp_path / "src" / key / tu.SCENE_FILE).unlink()
+        (tmp_path / "src" / key / SCENE_FILE).unlink()
     for e in select_episodes(tmp_path / "src"):
         target = recorded[e.episode_id]
         assert e.scene_origin == "mark.json" and len(e.scene) == 1  # the distractors cannot be rebuilt

@@ -15,11 +15,11 @@ import numpy as np
 import polars as pl
 import pytest
 
-from aerialvla import traveluav as tu
 from aerialvla.errors import EvalOutputError
 from aerialvla.eval import runner
 from aerialvla.eval.baselines import HintPolicy
 from aerialvla.eval.runner import evaluate
+from aerialvla.traveluav.reader import list_ticks, read_descriptions, read_log_ticks
 from evalkit import script_metrics, tree
 
 POLICIES = ["random", "fixed", "hint", "expert"]
@@ -49,8 +49,8 @@ def test_results_hold_the_benchmark_layout_and_nothing_else(w1, tiny_source: Pat
                                                             "ori_info.json"]
             n = len(list((ep / "log").iterdir()))
             assert n == r["log_samples"] == 1 + 5 * (r["steps"] - (1 if r["landing"] else 0))
-            images = sorted(tu.list_ticks(ep / "frontcamera", ".png"))
-            assert images == sorted(tu.list_ticks(ep / "downcamera", ".png")) == list(range(0, n, 5))
+            images = sorted(list_ticks(ep / "frontcamera", ".png"))
+            assert images == sorted(list_ticks(ep / "downcamera", ".png")) == list(range(0, n, 5))
             rec = json.loads((ep / "log" / f"{n - 1:06d}.json").read_text())
             assert rec["frame"] == n - 1 and set(rec["sensors"]) == {"state", "imu"}
             assert list(rec["sensors"]["state"]) == ["position", "orientation", "linear_velocity", "linear_acceleration",
@@ -61,9 +61,9 @@ def test_results_hold_the_benchmark_layout_and_nothing_else(w1, tiny_source: Pat
             assert ori.is_absolute() and ori == (folder / "sources" / r["map"] / r["uuid"]).resolve()
             merged = json.loads((ori / "merged_data.json").read_text())
             assert [p["position"] for p in merged["trajectory_raw_detailed"]] == [
-                list(t.position) for t in tu.read_log_ticks(tiny_source / r["episode_id"])]
+                list(t.position) for t in read_log_ticks(tiny_source / r["episode_id"])]
             assert (ep / "object_description.json").read_text() == json.dumps(
-                tu.read_descriptions(tiny_source / r["episode_id"]), indent=1) + "\n"
+                read_descriptions(tiny_source / r["episode_id"]), indent=1) + "\n"
     assert (out / "report.md").is_file() and {p.name for p in (out / "plots").iterdir()} == {
         "sr_spl_by_split.png", "flight_paths.png"}
     # The report names EVAL once, in the benchmark script's command line (as given: here an absolute

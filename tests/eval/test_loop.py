@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 from evalkit import TARGET, Script, one_building_world, source, yaw_deg
 
-from aerialvla import traveluav as tu
 from aerialvla.eval.client import connect
 from aerialvla.eval.episodes import select_episodes
 from aerialvla.eval.loop import LoopSettings, fly
@@ -17,6 +16,8 @@ from aerialvla.mosaic import mosaic_jpeg
 from aerialvla.prompt import build_prompt
 from aerialvla.sim.maps import build_world
 from aerialvla.sim.server import SimServer
+from aerialvla.traveluav.png import decode_png
+from aerialvla.traveluav.reader import read_log_ticks, read_mark_target
 
 PAPER = LoopSettings()
 
@@ -106,12 +107,12 @@ def test_the_policy_sees_the_curations_mosaic_and_prompt(recorded_with_images: P
         fly(link, policy, e, PAPER, seed=0)
         link.close()
     [o] = policy.seen
-    expected = mosaic_jpeg(tu.decode_png((traj / "frontcamera" / "000000.png").read_bytes()),
-                           tu.decode_png((traj / "downcamera" / "000000.png").read_bytes()),
+    expected = mosaic_jpeg(decode_png((traj / "frontcamera" / "000000.png").read_bytes()),
+                           decode_png((traj / "downcamera" / "000000.png").read_bytes()),
                            size=224, mode="direct", quality=95)
     assert o.image_jpeg == expected  # byte for byte: same scene spawned, same renderer, same decoder, same encoder
-    first = tu.read_log_ticks(traj)[0]
-    name, target = tu.read_mark_target(traj)
+    first = read_log_ticks(traj)[0]
+    name, target = read_mark_target(traj)
     _, _, hint = hint_at(first.position, first.orientation, target)
     assert o.hint == hint and o.prompt == build_prompt(hint, e.description)
     assert o.position is None and o.target is None  # not privileged

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import sys
 from pathlib import Path
 
 import pytest
 
 from pipeline.hashing import source_closure, source_fingerprint
+from stages import STAGE_ORDER, get_stage
 
 
 @pytest.fixture
@@ -55,6 +57,41 @@ def test_the_curation_stages_do_not_depend_on_the_simulator_the_card_or_the_exec
         for outside in ("aerialvla.datacard", "aerialvla.viz", "aerialvla.cli", "pipeline.runner", "pipeline.run",
                         "pipeline.executors"):
             assert outside not in closure, (stage, outside)
-    assert "aerialvla.traveluav" in source_closure("stages.ingest", roots)
+    assert "aerialvla.traveluav.reader" in source_closure("stages.ingest", roots)
     assert "aerialvla.mcap_io" in source_closure("stages.shards", roots)  # imported lazily in a function
     assert "aerialvla.mcap_io" not in source_closure("stages.ingest", roots)
+
+
+# The layout's writers: no stage writes a recording or an evaluation's results.
+WRITERS = ("aerialvla.traveluav.recording", "aerialvla.traveluav.benchmark_results", "aerialvla.traveluav.writing")
+
+
+def test_no_stage_imports_the_layouts_writers() -> None:
+    for stage in STAGE_ORDER:
+        closure = source_closure(f"stages.{stage}", ("stages", "aerialvla", "pipeline"))
+        assert not [m for m in closure if m in WRITERS], stage
+
+
+def _stage_fingerprints() -> dict[str, str]:
+    return {name: get_stage(name).code_fingerprint() for name in STAGE_ORDER}
+
+
+def _edit(monkeypatch, module: str) -> None:
+    """The source the hasher reads, as if a comment were appended to `module`'s file."""
+    target = Path(importlib.util.find_spec(module).origin)
+    read = Path.read_bytes
+    monkeypatch.setattr(Path, "read_bytes", lambda p: read(p) + (b"# edited\n" if p == target else b""))
+
+
+@pytest.mark.parametrize("writer", WRITERS)
+def test_editing_a_layout_writer_changes_no_stage_fingerprint(monkeypatch, writer: str) -> None:
+    before, own = _stage_fingerprints(), source_fingerprint(writer, ("aerialvla", "pipeline"))
+    _edit(monkeypatch, writer)
+    assert source_fingerprint(writer, ("aerialvla", "pipeline")) != own  # the edit is seen
+    assert _stage_fingerprints() == before
+
+
+def test_editing_the_layout_reader_changes_the_ingests_fingerprint(monkeypatch) -> None:
+    before = _stage_fingerprints()
+    _edit(monkeypatch, "aerialvla.traveluav.reader")
+    assert _stage_fingerprints()["ingest"] != before["ingest"]

@@ -6,13 +6,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aerialvla import traveluav as tu
 from aerialvla.sim import simulate as sim
 from aerialvla.geometry import yaw_of
 from aerialvla.sim.catalogue import CATALOGUE, distractors_of
 from aerialvla.sim.expert import PilotProfile
 from aerialvla.sim.maps import DEFAULT_MAPS
 from aerialvla.sim.recorder import EpisodeResult, fly_episode
+from aerialvla.traveluav.layout import CAMERAS, depth_dir
+from aerialvla.traveluav.png import PngHeader, read_png_header
+from aerialvla.traveluav.reader import list_ticks, read_descriptions, read_json, read_mark_target, read_scene
+from aerialvla.traveluav.splits import SPLIT_FILES, read_split_files
 
 # Tiny episodes (starts 20-25 m from the target, 10 m altitude) keep the recording tests fast.
 TINY = sim.EpisodeProfile(
@@ -34,27 +37,27 @@ def test_one_episode_is_written_in_the_traveluav_layout(tmp_path):
     uid = sim.episode_uuid(5, "CityBlocks", 0)
     assert r.uuid == uid and uuid.UUID(uid).version == 4
     traj = tmp_path / "CityBlocks" / uid
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["CityBlocks", sim.RECORDING_FILE, *tu.SPLIT_FILES.values()])
-    logs = sorted(tu.list_ticks(traj / "log", ".json"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["CityBlocks", sim.RECORDING_FILE, *SPLIT_FILES.values()])
+    logs = sorted(list_ticks(traj / "log", ".json"))
     assert logs == list(range(r.n_ticks)) and r.n_ticks % 5 == 1  # 0..N-1, ending on an image tick
     images = list(range(0, r.n_ticks, 5))
     assert len(images) == r.n_image_frames
-    for cam in tu.CAMERAS:
-        assert sorted(tu.list_ticks(traj / cam, ".png")) == images
-        assert sorted(tu.list_ticks(traj / tu.depth_dir(cam), ".png")) == images
-        assert tu.read_png_header(traj / cam / "000000.png") == tu.PngHeader(256, 256, 3, 8)
-        assert tu.read_png_header(traj / tu.depth_dir(cam) / "000005.png") == tu.PngHeader(256, 256, 1, 8)
-    rec = tu.read_json(traj / "log" / f"{r.n_ticks - 1:06d}.json")
+    for cam in CAMERAS:
+        assert sorted(list_ticks(traj / cam, ".png")) == images
+        assert sorted(list_ticks(traj / depth_dir(cam), ".png")) == images
+        assert read_png_header(traj / cam / "000000.png") == PngHeader(256, 256, 3, 8)
+        assert read_png_header(traj / depth_dir(cam) / "000005.png") == PngHeader(256, 256, 1, 8)
+    rec = read_json(traj / "log" / f"{r.n_ticks - 1:06d}.json")
     state = rec["sensors"]["state"]
     assert rec["frame"] == r.n_ticks - 1 and state["timestamp"] == (r.n_ticks - 1) * 100_000_000
     assert state["collision"] == {"has_collided": False, "object_name": ""}
     assert set(rec["sensors"]["imu"]) == {"time_stamp", "rotation", "orientation", "linear_acceleration",
                                           "angular_velocity"}
-    name, target = tu.read_mark_target(traj)
+    name, target = read_mark_target(traj)
     assert name == r.object_name and name.startswith(f"target_{r.category}_")
     assert np.linalg.norm(np.subtract(state["position"], target)) == pytest.approx(r.landing_error_m)
     assert r.landing_error_m <= 20.0
-    descriptions = tu.read_descriptions(traj)
+    descriptions = read_descriptions(traj)
     assert len(descriptions) == 4 and all(CATALOGUE[r.category].nouns[0] in d or CATALOGUE[r.category].nouns[1] in d
                                           for d in descriptions)
     # Index 0 is train; one entry per image frame, 1-based.
@@ -147,9 +150,9 @@ def test_default_recording_is_small(tmp_path):
     out = sim.default_recording(tmp_path / "rec", progress=False)
     trajs = [p for m in DEFAULT_MAPS for p in (out / m).iterdir()]
     assert len(trajs) == 3 * sim.DEFAULT_EPISODES == 24
-    frames = [len(tu.list_ticks(t / "frontcamera", ".png")) for t in trajs]
+    frames = [len(list_ticks(t / "frontcamera", ".png")) for t in trajs]
     assert np.mean(frames) <= 60
-    splits = tu.read_split_files(out)
+    splits = read_split_files(out)
     assert {k: len(v) for k, v in splits.items()} == {
         "train": 12, "test_seen": 2, "test_unseen": 10, "test_unseen_object": 2, "test_unseen_map": 8}
 
@@ -189,10 +192,10 @@ def test_the_scene_file_names_what_the_episode_spawned_and_images_can_be_left_ou
     # the objects are the attempt's target and the two distractors placed for it, as the server spawns them
     world, spec, _ = sim.prepare_attempt("LowTown", 9, 0, r.attempt, TINY)
     expected = [spec.target, *distractors_of(world, spec.target)]
-    scene = tu.read_scene(a)
+    scene = read_scene(a)
     assert [o.name for o in scene] == [o.name for o in expected] and len(scene) == 3
     assert scene[0].is_target and not any(o.is_target for o in scene[1:])
-    assert scene[0].name == tu.read_mark_target(a)[0] == r.object_name
+    assert scene[0].name == read_mark_target(a)[0] == r.object_name
     for o, obj in zip(scene, expected):
         assert o.asset == f"{obj.colour}_{obj.category}" and o.position == obj.position and o.scale == (1.0, 1.0, 1.0)
         assert yaw_of(o.orientation) == pytest.approx(obj.yaw, abs=1e-12)

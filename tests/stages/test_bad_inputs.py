@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 from factory import SIZE, view, write_trajectory
 
-from aerialvla import traveluav as tu
+from aerialvla.traveluav.layout import CAMERAS
+from aerialvla.traveluav.recording import TrajectoryWriter, write_split_files
 
 GOOD, BAD = "MapA/good", "MapB/bad"
 FRAMES = (0, 5, 10, 15, 20, 25)
@@ -171,7 +172,7 @@ def one_frame(root: Path) -> None:
 
 def no_image_frames(root: Path) -> None:
     d = write_bad(root)
-    for cam in tu.CAMERAS:
+    for cam in CAMERAS:
         shutil.rmtree(d / cam)
 
 
@@ -189,12 +190,12 @@ def mark_without_target(root: Path) -> None:
 
 def empty_descriptions(root: Path) -> None:
     write_bad(root)
-    tu.TrajectoryWriter(root, "MapB", "bad").write_descriptions([])
+    TrajectoryWriter(root, "MapB", "bad").write_descriptions([])
 
 
 def split_names_ghost(root: Path) -> None:
     write_bad(root)
-    tu.write_split_files(root, {"train": [(GOOD, 6), (BAD, 6), ("MapC/ghost", 3)]})
+    write_split_files(root, {"train": [(GOOD, 6), (BAD, 6), ("MapC/ghost", 3)]})
 
 
 def symlinked_trajectory(root: Path) -> None:
@@ -206,7 +207,7 @@ def symlinked_trajectory(root: Path) -> None:
 def split_with_dotdot(root: Path) -> None:
     write_bad(root)
     write_trajectory(root.parent / "outside", "x", "y")  # a real trajectory the '..' entry points at
-    tu.write_split_files(root, {"train": [(GOOD, 6), (BAD, 6), ("../outside/x", 2)]})
+    write_split_files(root, {"train": [(GOOD, 6), (BAD, 6), ("../outside/x", 2)]})
 
 
 def symlinked_front(root: Path) -> None:
@@ -403,7 +404,7 @@ def test_a_missing_image_frame_is_spanned_by_the_logs_own_pose(make_run) -> None
     def build_it(root: Path) -> None:
         write_trajectory(root, "MapA", "good")
         d = write_bad(root)
-        for cam in tu.CAMERAS:
+        for cam in CAMERAS:
             (d / cam / "000010.png").unlink()
 
     run = make_run(build_it)

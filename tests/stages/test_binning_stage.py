@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 from factory import write_trajectory
 
-from aerialvla import traveluav as tu
 from aerialvla.geometry import quat_from_euler
+from aerialvla.traveluav.layout import IMAGE_EVERY
+from aerialvla.traveluav.png import decode_png
+from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
 
 FRAMES = (0, 5, 10, 15, 20, 25)
 
@@ -24,12 +26,12 @@ def flight(root: Path, uuid: str, *, step: tuple[float, float, float], yaw_rate:
     """Start at (0, 0, -30) heading north, each log tick moving `step`/5 (NED) and turning
     yaw_rate * 0.1 rad: per image step the world offset is `step` and the yaw change yaw_rate * 0.5."""
     write_trajectory(root, "MapA", uuid, n_frames=n_frames, target=(0.0, 0.0, 0.0))  # images, depths, mark
-    for tick in range((n_frames - 1) * tu.IMAGE_EVERY + 1):
-        k = tick / tu.IMAGE_EVERY
+    for tick in range((n_frames - 1) * IMAGE_EVERY + 1):
+        k = tick / IMAGE_EVERY
         pos = (step[0] * k, step[1] * k, -30.0 + step[2] * k)
-        rec = tu.make_log_record(tick, pos, quat_from_euler(0.0, 0.0, yaw_rate * tick * 0.1),
+        rec = make_log_record(tick, pos, quat_from_euler(0.0, 0.0, yaw_rate * tick * 0.1),
                                  imu_angular_velocity=(0.0, 0.0, yaw_rate))
-        tu.TrajectoryWriter(root, "MapA", uuid).write_log(tick, rec)
+        TrajectoryWriter(root, "MapA", uuid).write_log(tick, rec)
 
 
 def binning(run, uuid: str) -> dict[int, dict]:
@@ -96,8 +98,8 @@ def test_the_aerovla_mosaic_reaches_the_shards(make_run) -> None:
     from aerialvla.mosaic import compose, encode_jpeg
 
     run = make_run(lambda root: flight(root, "m", step=(1.0, 0.0, 0.0)), config={"preset": "aerovla"})
-    front = tu.decode_png((run.src / "MapA" / "m" / "frontcamera" / "000005.png").read_bytes())
-    down = tu.decode_png((run.src / "MapA" / "m" / "downcamera" / "000005.png").read_bytes())
+    front = decode_png((run.src / "MapA" / "m" / "frontcamera" / "000005.png").read_bytes())
+    down = decode_png((run.src / "MapA" / "m" / "downcamera" / "000005.png").read_bytes())
     image = run.part("mosaic", "MapA/m").filter(run.part("mosaic", "MapA/m")["frame"] == 5)["mosaic"][0]
     size, quality = run.manifest["config"]["mosaic"]["size"], run.manifest["config"]["mosaic"]["quality"]
     assert image == encode_jpeg(compose(front, down, size=size, mode="aerovla"), quality=quality)

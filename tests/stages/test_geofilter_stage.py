@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from factory import SIZE, write_trajectory
 
-from aerialvla import traveluav as tu
 from aerialvla.config import yaw_rate_eps
+from aerialvla.traveluav.reader import read_json
 
 FRAMES = (0, 5, 10, 15, 20, 25)
 CANDIDATES = FRAMES[:-1]  # frame 25 is terminal: LAND, never a straight-flight label
@@ -191,7 +191,7 @@ def test_a_turning_label_is_no_straight_flight_even_when_the_imu_reads_zero(make
     def build(root: Path) -> None:
         d = hover(root, "t", (5.0, 80.0, 0.0), yaw_rate=-0.3)
         for log in sorted((d / "log").glob("*.json")):
-            rec = tu.read_json(log)
+            rec = read_json(log)
             rec["sensors"]["imu"]["angular_velocity"] = [0.0, 0.0, 0.0]
             log.write_text(json.dumps(rec))
 
@@ -314,7 +314,7 @@ def test_ledger_carries_the_measurements_of_dropped_frames(make_run) -> None:
     assert dropped.get_column("traj_id").to_list() == ["MapA/clear"] * 5
     assert set(dropped.get_column("stage").to_list()) == {"geofilter"}
     for row in dropped.iter_rows(named=True):
-        log = tu.read_json(run.src / "MapA" / "clear" / "log" / f"{row['frame']:06d}.json")
+        log = read_json(run.src / "MapA" / "clear" / "log" / f"{row['frame']:06d}.json")
         x, y, _ = log["sensors"]["state"]["position"]
         assert row["bearing_deg"] == pytest.approx(math.degrees(math.atan2(80.0 - y, 5.0 - x)), abs=1e-9)
         assert row["hint"] == "to your right"
