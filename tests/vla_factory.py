@@ -5,6 +5,7 @@ whose runs take seconds."""
 
 from __future__ import annotations
 
+import copy
 import json
 from collections.abc import Mapping
 from pathlib import Path
@@ -78,6 +79,15 @@ def rewrite_action_text(run: Path, shard: str, row: int, text: str) -> None:
         if rec["path"] == shard:
             rec.update(file_record(path, run))  # the same path, the new sha256 and size
     (run / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
+
+
+def recoded(manifest: dict[str, Any]) -> dict[str, Any]:
+    """`manifest` as other code would write it for the same shard bytes: other code fingerprints."""
+    m = copy.deepcopy(manifest)
+    m["code_fingerprint"] = "f" * 16
+    for stage in m["stages"].values():
+        stage["code_fingerprint"] = "e" * 16
+    return m
 
 
 TINY_BASE_LAYERS = 2

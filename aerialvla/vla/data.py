@@ -46,7 +46,7 @@ from aerialvla.run_manifest import MANIFEST_FILE, RunManifest, run_file
 from aerialvla.shard_row import COLUMNS, Column
 from aerialvla.shard_schema import METADATA_KEY
 from aerialvla.vla.tokenizer import Example
-from pipeline.hashing import sha256_file
+from pipeline.hashing import sha256_file, stable_hash
 
 TURN_MIN_BINS = 2  # |dpsi bin - 49| <= 1 is no turn: 48 is the truncating quantizer meeting heading noise
 NO_TURN_BIN = 49
@@ -78,7 +78,8 @@ class ShardIndex:
     """Every row's labels and where its image lives."""
 
     runs: tuple[str, ...]  # as given
-    manifests: dict[str, str]  # run as given -> sha256 of its manifest.json
+    manifests: dict[str, str]  # run as given -> sha256 of its manifest.json (provenance: run record, card)
+    identities: dict[str, str]  # run as given -> its `run_identity`
     preset: str
     inputs: InputSettings  # what every run was curated with: the closed loop builds its steps with it
     files: list[ShardFile]
@@ -87,8 +88,18 @@ class ShardIndex:
 
     @property
     def dataset_hash(self) -> str:
-        """The runs' manifest hashes in the order given (row ids, and so the epoch plan, follow it)."""
-        return hashlib.sha256(json.dumps([self.manifests[r] for r in self.runs]).encode()).hexdigest()
+        """The runs' identities in the order given (row ids, and so the epoch plan, follow it)."""
+        return hashlib.sha256(json.dumps([self.identities[r] for r in self.runs]).encode()).hexdigest()
+
+
+def run_identity(manifest: RunManifest) -> str:
+    """What a curated run gives training: its Parquet shards (path, split, sha256, which `validate`
+    checks against the files) and the manifest's `config_hash` of the curation config that made
+    them (what only describes the dataset left out). Not the manifest's own sha256: that covers
+    the stages' code fingerprints, so a code edit that leaves every shard byte the same would
+    still make the data look new."""
+    shards = [[s.path, s.split, s.sha256] for s in manifest.shard_records("parquet")]
+    return stable_hash({"config_hash": manifest.config_hash, "shards": shards})
 
 
 def open_runs(runs: Sequence[Path]) -> ShardIndex:
@@ -100,6 +111,7 @@ def open_runs(runs: Sequence[Path]) -> ShardIndex:
     files: list[ShardFile] = []
     frames: list[pl.DataFrame] = []
     manifests: dict[str, str] = {}
+    identities: dict[str, str] = {}
     first_inputs: tuple[str, InputSettings] | None = None  # the first run and its config's input settings
     presets: dict[str, str] = {}  # shard -> the action preset its metadata records
     owner: dict[str, str] = {}  # trajectory -> the run holding it
@@ -118,6 +130,7 @@ def open_runs(runs: Sequence[Path]) -> ShardIndex:
             raise DatasetError(f"{run} is not a usable curated run: {problems[0]}{more}")
         manifests[str(run)] = sha256_file(run / MANIFEST_FILE)
         manifest = RunManifest.load(run)
+        identities[str(run)] = run_identity(manifest)
         inputs = InputSettings.of_config(manifest.config)
         first_inputs = first_inputs or (str(run), inputs)
         check_same_inputs(*first_inputs, str(run), inputs)  # before its shards are read
@@ -146,8 +159,8 @@ def open_runs(runs: Sequence[Path]) -> ShardIndex:
         raise DatasetError(f"the shards were curated with different action presets: {sorted(set(presets.values()))}")
     labels = pl.concat(frames, how="vertical")
     assert first_inputs is not None  # there is a run
-    return ShardIndex(tuple(str(r) for r in runs), manifests, next(iter(presets.values())), first_inputs[1], files,
-                      labels, run_rows)
+    return ShardIndex(tuple(str(r) for r in runs), manifests, identities, next(iter(presets.values())), first_inputs[1],
+                      files, labels, run_rows)
 
 
 def check_same_inputs(first_run: str, first: InputSettings, run: str, inputs: InputSettings) -> None:

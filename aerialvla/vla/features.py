@@ -89,14 +89,15 @@ def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess:
     """(rows, tokens, channels) float16 features of every row of `index`, by row id.
 
     Cached per curated run, in `folder/<key>/` with key = sha256 of what the features depend on
-    (tower, preprocessing, the run's manifest), so trainings on the same runs (other seeds, other
-    recipes, a DAgger round added) share them. Without `compute` the cache is only read, and a
-    missing part is a FeatureCacheError."""
+    (tower, preprocessing, the run's `run_identity`: its shards and curation config), so trainings on
+    the same runs (other seeds, other recipes, a DAgger round added, a re-curation that wrote the
+    same shards) share them. Without `compute` the cache is only read, and a missing part is a
+    FeatureCacheError."""
     n = index.labels.height
     features: torch.Tensor | None = None
     for run in index.runs:
         lo, hi = index.run_rows[run]
-        meta = {"tower": tower_hash(tower), "preprocess": preprocess.to_hf(), "run": index.manifests[run],
+        meta = {"tower": tower_hash(tower), "preprocess": preprocess.to_hf(), "run": index.identities[run],
                 "rows": hi - lo, "chunk": CHUNK}
         part = _run_features(tower, index, preprocess, Path(folder) / stable_hash(meta)[:24], meta, lo, hi,
                              workers=workers, progress=progress, compute=compute)

@@ -128,7 +128,8 @@ def _claim(out: Path, identity: dict[str, Any], *, resume: bool, force: bool,
         raise TrainingRunError(f"{out} holds files that are not a training run; choose another --out or pass --force")
     record = json.loads(record_path.read_text())
     if record.get("identity") != identity:
-        what = "config" if record.get("identity", {}).get("config") != identity["config"] else "dataset"
+        what = ("config" if record.get("identity", {}).get("config") != identity["config"]
+                else "dataset: other shard bytes or curation config")
         if resume:
             raise TrainingRunError(f"--resume: the run in {out} was trained with a different {what}; "
                                    "give the same config and runs, or --force to start over")

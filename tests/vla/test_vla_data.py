@@ -1,3 +1,4 @@
+import copy
 import json
 import shutil
 from collections import Counter
@@ -6,9 +7,11 @@ import numpy as np
 import polars as pl
 import pytest
 import torch
-from vla_factory import N_FRAMES, TEST_SEEN, TRAJECTORIES, rewrite_action_text
+from vla_factory import N_FRAMES, TEST_SEEN, TRAJECTORIES, recoded, rewrite_action_text
 
 from aerialvla.mosaic import decode_jpeg_rgb
+from aerialvla.run_manifest import RunManifest
+from aerialvla.shard_schema import content_config
 from aerialvla.vla.data import (
     DatasetError,
     ImageBatches,
@@ -21,9 +24,11 @@ from aerialvla.vla.data import (
     image_loader,
     open_runs,
     repeats,
+    run_identity,
     split_rows,
 )
 from aerialvla.vla.tokenizer import Example
+from pipeline.hashing import stable_hash
 
 
 def test_index_holds_every_row_with_its_labels_and_location(tiny_run):
@@ -169,6 +174,28 @@ def test_index_reads_labels_not_images(tiny_run):
     manifest = json.loads((tiny_run / "manifest.json").read_text())
     assert manifest["totals"]["kept"] == ix.labels.height
     assert ix.labels.filter(pl.col("split") == "test_seen").height == N_FRAMES
+
+
+def test_a_runs_identity_is_its_shards_and_curation_config_not_the_code(tiny_run):
+    manifest = json.loads((tiny_run / "manifest.json").read_text())
+    identity = run_identity(RunManifest.from_json(manifest))
+    assert run_identity(RunManifest.from_json(recoded(manifest))) == identity
+    other_shard = copy.deepcopy(manifest)
+    next(s for s in other_shard["shards"] if s["format"] == "parquet")["sha256"] = "0" * 64
+    assert run_identity(RunManifest.from_json(other_shard)) != identity
+    other_config = copy.deepcopy(manifest)
+    other_config["config"]["mosaic"]["size"] = 256
+    other_config["config_hash"] = stable_hash(content_config(other_config["config"]))
+    assert run_identity(RunManifest.from_json(other_config)) != identity
+
+
+def test_a_recuration_that_wrote_the_same_shards_is_the_same_dataset(tiny_run, tmp_path):
+    again = tmp_path / "again"
+    shutil.copytree(tiny_run, again)
+    (again / "manifest.json").write_text(json.dumps(recoded(json.loads((again / "manifest.json").read_text()))))
+    ix, ix_again = open_runs([tiny_run]), open_runs([again])
+    assert ix_again.manifests[str(again)] != ix.manifests[str(tiny_run)]
+    assert ix_again.dataset_hash == ix.dataset_hash
 
 
 def test_run_weights_scale_each_runs_frames_per_epoch(tiny_run):

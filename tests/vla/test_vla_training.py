@@ -2,9 +2,10 @@ import json
 import math
 import shutil
 
+import pyarrow.parquet as pq
 import pytest
 from safetensors.torch import load_file
-from vla_factory import tiny_config
+from vla_factory import recoded, rewrite_action_text, tiny_config
 
 from aerialvla.vla import training
 from aerialvla.vla.training import TrainingRunError, lr_factor, train
@@ -87,6 +88,22 @@ def test_out_folder_rules(trained, tiny_run, tmp_path):
     with pytest.raises(TrainingRunError, match="is a file, not a folder"):
         train(tiny_config(), [tiny_run], other / "notes.txt", progress=False, force=True)
     assert (other / "notes.txt").read_text() == "mine"
+
+
+def test_a_finished_run_is_current_while_its_shards_are(trained, tiny_run, tmp_path):
+    again = tmp_path / "again"  # curated again by other code, every shard byte the same
+    shutil.copytree(tiny_run, again)
+    (again / "manifest.json").write_text(json.dumps(recoded(json.loads((again / "manifest.json").read_text()))))
+    assert train(tiny_config(epochs=2.0), [again], trained, progress=False).up_to_date
+    changed = tmp_path / "changed"
+    shutil.copytree(tiny_run, changed)
+    shard = "shards/parquet/train/shard-00000.parquet"
+    texts = pq.read_table(changed / shard, columns=["action_text"]).column("action_text").to_pylist()
+    rewrite_action_text(changed, shard, 0, next(x for x in texts if x != texts[0]))
+    with pytest.raises(TrainingRunError) as refused:
+        train(tiny_config(epochs=2.0), [changed], trained, progress=False)
+    assert str(refused.value) == (f"{trained} holds another training run (different dataset: other shard bytes or "
+                                  "curation config); choose another --out or pass --force")
 
 
 def test_minutes_become_a_recorded_step_count(tiny_run, tmp_path, monkeypatch):
