@@ -5,6 +5,7 @@ whose runs take seconds."""
 
 from __future__ import annotations
 
+import copy
 import json
 from collections.abc import Mapping
 from pathlib import Path
@@ -14,7 +15,7 @@ import pytest
 from conftest import execute
 from factory import write_trajectory
 
-from aerialvla import traveluav as tu
+from aerialvla.traveluav.recording import write_split_files
 
 # (map, uuid, yaw rate rad/s, target (N, E, D)); 6 image frames each (26 log ticks).
 TRAJECTORIES = (
@@ -44,7 +45,7 @@ def write_source(root: Path) -> None:
     for map_name, uuid, _, _ in TRAJECTORIES:
         key = f"{map_name}/{uuid}"
         entries["test_seen" if key == TEST_SEEN else "train"].append((key, N_FRAMES))
-    tu.write_split_files(root, entries)
+    write_split_files(root, entries)
 
 
 RUN_CONFIG = {"mosaic": {"size": 224}, "shards": {"frames_per_shard": 20}}
@@ -78,6 +79,15 @@ def rewrite_action_text(run: Path, shard: str, row: int, text: str) -> None:
         if rec["path"] == shard:
             rec.update(file_record(path, run))  # the same path, the new sha256 and size
     (run / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True))
+
+
+def recoded(manifest: dict[str, Any]) -> dict[str, Any]:
+    """`manifest` as other code would write it for the same shard bytes: other code fingerprints."""
+    m = copy.deepcopy(manifest)
+    m["code_fingerprint"] = "f" * 16
+    for stage in m["stages"].values():
+        stage["code_fingerprint"] = "e" * 16
+    return m
 
 
 TINY_BASE_LAYERS = 2
