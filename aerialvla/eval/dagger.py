@@ -482,7 +482,7 @@ def _recording(source: Path) -> dict[str, Any] | None:
     from aerialvla.sim.simulate import RECORDING_FILE
 
     path = source / RECORDING_FILE
-    return tu.read_json(path) if path.is_file() else None  # a source recorded elsewhere has none
+    return read_json(path) if path.is_file() else None  # a source recorded elsewhere has none
 
 
 def _has_splits(source: Path) -> bool:
