@@ -12,9 +12,12 @@ it measures the current pose against the plan: it aims at a point STEP_M ahead o
 (never cutting a corner: the leg ends at its corner), turns in place first when that point is more
 than ALIGN_RAD off its nose, and quantizes the resulting (dx, dz, dpsi) with the labels' codec.
 When the pose has drifted more than OFF_PLAN_M from the plan it re-plans from the current pose
-(at cruise level: `plan_path(..., start_column=False)`). The plan ends LAND_HOVER_M above the
-landing point, where it answers LAND. It flies the embedded world only (it needs the map's
-geometry), so it cannot be evaluated against a real AirSim.
+(at cruise level: `plan_path(..., start_column=False)`). The plan ends where the demonstration
+ended, but at least LAND_HOVER_M above the ground, and answers LAND there: a demonstration that
+ended hovering (the benchmark's pilot, 2.7-2.9 m up) is landed at its own height, below the first
+image step of the take-off (which climbs VERTICAL_STEP_M), so no take-off frame shows the landing
+height. Vertical legs move VERTICAL_STEP_M per step (the action's whole dz range). It flies the
+embedded world only (it needs the map's geometry), so it cannot be evaluated against a real AirSim.
 """
 
 from __future__ import annotations
@@ -36,12 +39,13 @@ from aerialvla.sim.planner import NoPathError, plan_path
 from aerialvla.sim.world import World
 
 STEP_M = 4.0  # how far ahead on the leg each step aims (the demonstrations fly 2.5-4 m per image step)
+VERTICAL_STEP_M = 5.0  # on a vertical leg: the action's whole dz range (a 5 m command flies about 4.8 m)
 ALIGN_RAD = math.radians(8.0)  # beyond this heading error the expert turns in place before moving
 VERTICAL_M = 0.3  # a target point closer than this horizontally is a vertical move
 REACH_M = 0.6  # a corner this close counts as reached
 PASSED_M = 1.5  # a corner passed (beyond its perpendicular) this close counts as reached
 OFF_PLAN_M = 3.0
-LAND_HOVER_M = 1.0  # the plan ends this far above the landing point (the recorder hands over to land() at 1 m)
+LAND_HOVER_M = 1.0  # the plan ends at least this high (the recorder hands over to land() at 1 m)
 EXTRA_CLIMBS = 3  # altitudes tried above the demonstration's before giving up
 FACE_M = 0.5
 
@@ -56,10 +60,11 @@ class ExpertPolicy(Policy):
         self.plan: NDArray[np.float64] | None = None
 
     def describe(self) -> dict[str, Any]:
-        return {**super().describe(), "step_m": STEP_M, "align_deg": math.degrees(ALIGN_RAD),
-                "off_plan_m": OFF_PLAN_M, "land_hover_m": LAND_HOVER_M,
-                "rule": "A* plan at the demonstration's cruise altitude to its landing point; "
-                        "aim STEP_M ahead on the current leg; LAND at the plan's end"}
+        return {**super().describe(), "step_m": STEP_M, "vertical_step_m": VERTICAL_STEP_M,
+                "align_deg": math.degrees(ALIGN_RAD), "off_plan_m": OFF_PLAN_M, "land_hover_m": LAND_HOVER_M,
+                "rule": "A* plan at the demonstration's cruise altitude to where it ended (at least "
+                        "land_hover_m up); aim step_m ahead on the current leg (vertical_step_m on a vertical "
+                        "one); LAND at the plan's end"}
 
     def reset(self, episode: Episode) -> None:
         if episode.scene is None or episode.reference_path is None or episode.target is None:
@@ -86,7 +91,7 @@ class ExpertPolicy(Policy):
                                  start_column=not airborne)
             except NoPathError:
                 continue
-            plan[-1, 2] = self.goal[2] - LAND_HOVER_M
+            plan[-1, 2] = min(self.goal[2], -LAND_HOVER_M)  # NED, ground plane z = 0
             return plan
         return None
 
@@ -141,7 +146,8 @@ class ExpertPolicy(Policy):
             return (0.0, 0.0, 0.0), True
         a, b, t, _ = self._segment(p)
         length = float(np.linalg.norm(b - a))
-        carrot = a + (b - a) * min(1.0, max(t, 0.0) + STEP_M / length)
+        vertical = math.hypot(*(b - a)[:2]) < VERTICAL_M
+        carrot = a + (b - a) * min(1.0, max(t, 0.0) + (VERTICAL_STEP_M if vertical else STEP_M) / length)
         fx, fy, fz = world_to_heading(yaw, carrot - p)
         dz = float(np.clip(fz, -5.0, 5.0))
         h = math.hypot(fx, fy)
