@@ -736,13 +736,16 @@ def eval_command(
     OSR and SPL are computed as the benchmark's metric script does, which prints the same numbers on
     OUT/POLICY/results. Finished episodes are reused when nothing changed; an interrupted
     evaluation resumes. Exit 1 when an episode ended in error (simulator lost twice, policy raised)."""
+    from aerialvla.actions import preset as action_space
     from aerialvla.eval.client import client_package, parse_address
-    from aerialvla.eval.runner import evaluate
     from aerialvla.eval.registry import BASELINES, check_spec
+    from aerialvla.eval.runner import evaluate
 
     specs = list(policy) if policy else list(BASELINES) + (
         [str(DEFAULT_CHECKPOINT)] if DEFAULT_CHECKPOINT.is_dir() else [])
     try:
+        if preset is not None:  # an unknown name first, before a checkpoint's preset is compared with it
+            action_space(preset)
         for spec in specs:  # before the default source is recorded
             check_spec(spec, preset)
         client_package(client)
