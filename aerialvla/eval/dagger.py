@@ -13,8 +13,8 @@ Every flight is written in the TravelUAV layout (`<out>/<map>/<uuid>-r<round>/`:
 state sample, the five RGB and depth views at each step's state: front and down as the server sent
 them, the policy's own input, the others rendered by the same renderer from the same world and
 scene; mark, scene, descriptions) plus the label addition `expert_labels.json`
-(`traveluav.recording.write_expert_labels`), which the ingest reads: the same curation then makes shards of
-it (docs/dagger.md). `<out>/dagger.json` records the round's configuration; a folder holding
+(`traveluav.recording.write_expert_labels`), which the ingest reads: the same curation then makes
+shards of it (docs/dagger.md). `<out>/dagger.json` records the round's configuration; a folder holding
 another is refused, and a killed round resumes (finished trajectories are kept, byte-identical).
 """
 
@@ -286,8 +286,7 @@ def write_dagger_trajectory(out_root: Path, source: EpisodeSource, uuid: str, fl
                       end={"position": list(last.position), "orientation": list(last.orientation)})
     writer.write_descriptions(list(source.descriptions))
     writer.write_scene(list(source.scene))
-    write_expert_labels(writer.dir, provenance,
-                           [ExpertLabel(s.tick, s.label, s.land, s.actor) for s in flight.steps])
+    write_expert_labels(writer.dir, provenance, [ExpertLabel(s.tick, s.label, s.land, s.actor) for s in flight.steps])
     final.parent.mkdir(parents=True, exist_ok=True)
     os.replace(writer.dir, final)
     shutil.rmtree(tmp_root, ignore_errors=True)
