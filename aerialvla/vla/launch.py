@@ -12,7 +12,9 @@ died (a signal other than SIGTERM, or an exit status of its own); a rank ended b
 torchrun sends the ranks still running, a hung one among them); a rank that only lost the others
 (`LOST_PEERS_EXIT`). Ties go to the earlier failure, then the lower rank. A rank ended by a
 signal says nothing itself, so the line adds what a rank that lost it reported (a timeout names
-a hung rank, a closed connection a dead one).
+a hung rank, a closed connection a dead one). When only ranks that lost the others failed and a
+rank of this node is missing from torchrun's failures (a hung rank it stopped after collecting
+them), the line names that rank.
 """
 
 from __future__ import annotations
@@ -68,14 +70,14 @@ def launch(argv: Sequence[str]) -> None:
     args.training_script_args = [COMMAND, *args.training_script_args]
     _quiet_torchrun()
     try:  # the values argparse let through (--nnodes 2:1, --rdzv-conf ...), checked as torchrun's run checks them
-        torchrun.config_from_args(copy.copy(args))
+        config, _, _ = torchrun.config_from_args(copy.copy(args))
     except (AssertionError, RuntimeError, ValueError) as e:
         raise LaunchError(f"torchrun: {e}") from None
     try:
         torchrun.run(args)
     except ChildFailedError as e:
         rank, failure = root_cause(e.failures)
-        raise LaunchError(describe(rank, failure, e.failures),
+        raise LaunchError(describe(rank, failure, e.failures, config.nproc_per_node),
                           BAD_INPUT_EXIT if failure.exitcode == BAD_INPUT_EXIT else 1) from None
     except SignalException as e:
         raise LaunchError(f"the launcher received {e.sigval.name}: torchrun stopped this node's ranks", 1) from None
@@ -113,10 +115,21 @@ def _reported(failure: Any) -> str | None:
     return message["message"] if isinstance(message, dict) and message.get("message") else None
 
 
-def describe(rank: int, failure: Any, failures: Mapping[int, Any]) -> str:
+def describe(rank: int, failure: Any, failures: Mapping[int, Any], nproc_per_node: int | None = None) -> str:
     """The one line: the root-cause rank, and what happened to it."""
-    where = f"rank {rank} (local rank {failure.local_rank} on {socket.gethostname()})"
-    if (own := _reported(failure)) is not None:
+    host = socket.gethostname()
+    where = f"rank {rank} (local rank {failure.local_rank} on {host})"
+    own = _reported(failure)
+    if failure.exitcode == LOST_PEERS_EXIT and own is not None and nproc_per_node is not None:
+        # torchrun collects the failures when the first rank ends: a hung rank it stops afterwards
+        # may be missing, and it is the one the rank that gave up lost (not that rank itself)
+        seen = {f.local_rank for f in failures.values()}
+        missing = [lr for lr in range(nproc_per_node) if lr not in seen]
+        if missing:
+            offset = rank - failure.local_rank  # this node's first global rank
+            return (f"rank {offset + missing[0]} (local rank {missing[0]} on {host}) had not ended when torchrun "
+                    f"collected the failures (it did not answer); rank {rank} {own}")
+    if own is not None:
         return f"{where}: {own}"
     what = (f"ended by {failure.signal_name()}" if failure.exitcode < 0
             else f"exited with status {failure.exitcode} (its output above says why)")

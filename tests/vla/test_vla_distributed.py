@@ -296,8 +296,12 @@ def test_a_rank_that_stops_answering_fails_the_job_within_the_timeout(tiny_run, 
     assert proc.returncode == 1, stderr
     errors = [x for x in stderr.splitlines() if x.startswith("error:")]
     assert len(errors) == 1 and "Traceback" not in stderr, stderr
-    assert errors[0].startswith("error: rank 1 (local rank 1 on ") and " ended by SIGTERM; rank 0 lost the other " \
-        "ranks while " in errors[0] and "did not answer within 3 s (Timed out" in errors[0], errors[0]
+    # rank 1 named either way: ended by torchrun's SIGTERM, or still running when torchrun collected
+    # the failures (which of the two is torchrun's race, not ours)
+    assert errors[0].startswith("error: rank 1 (local rank 1 on ") and "rank 0 lost the other ranks while " \
+        in errors[0] and "did not answer within 3 s (Timed out" in errors[0], errors[0]
+    assert (" ended by SIGTERM; rank 0 " in errors[0]
+            or " had not ended when torchrun collected the failures (it did not answer); rank 0 " in errors[0]), errors[0]
 
 
 @pytest.mark.slow

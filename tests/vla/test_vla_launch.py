@@ -52,6 +52,16 @@ def test_the_line_says_what_happened_to_that_rank():
     assert describe(1, alone[1], alone) == f"rank 1 (local rank 1 on {host}) ended by SIGKILL; the job stopped"
     bad = {0: failure(2, 100, "run folder x does not exist")}
     assert describe(0, bad[0], bad) == f"rank 0 (local rank 0 on {host}): run folder x does not exist"
+    # torchrun collected the failures before it stopped the hung rank 1: rank 1 is named, not rank 0
+    gave_up = {0: failure(LOST_PEERS_EXIT, 100, LOST)}
+    assert describe(0, gave_up[0], gave_up, 2) == (f"rank 1 (local rank 1 on {host}) had not ended when torchrun "
+                                                  f"collected the failures (it did not answer); rank 0 {LOST}")
+    # ranks 4 and 5 of the second node: its rank 5 hung
+    second = {4: failure(LOST_PEERS_EXIT, 100, LOST)}
+    assert describe(4, second[4], second, 2).startswith(f"rank 5 (local rank 1 on {host}) had not ended")
+    # every local rank failed, only by losing the others: the dead rank was on another node
+    both = {4: failure(LOST_PEERS_EXIT, 100, LOST, 0), 5: failure(LOST_PEERS_EXIT, 101, LOST, 1)}
+    assert describe(4, both[4], both, 2) == f"rank 4 (local rank 0 on {host}): {LOST}"
     crashed = {3: failure(1, 100, local_rank=3)}
     assert describe(3, crashed[3], crashed) == (f"rank 3 (local rank 3 on {host}) exited with status 1 (its output "
                                                 "above says why); the job stopped")
