@@ -33,3 +33,41 @@ def test_each_round_is_flown_by_the_previous_rounds_checkpoint_and_trains_on_eve
                                        ["runs/demos", "runs/dagger-round0", "runs/dagger-round1", "runs/dagger-round2"]]
     assert [t[2] for t in trained] == ["runs/train-round0", "runs/train-round1", "out"] and last == Path("out")
     assert round_paths(2) == (Path("data/dagger/round2"), Path("runs/dagger-round2"))
+
+
+def test_a_round_folder_of_another_configuration_is_recorded_again_by_the_recipe(tmp_path, monkeypatch, capsys):
+    """data/dagger/round<r> is make train's own cache: a round of another configuration there (an
+    older expert, another recording) is deleted and recorded again, with a line saying so."""
+    from types import SimpleNamespace
+
+    import aerialvla.cli as cli
+    import aerialvla.eval.dagger as dagger
+    import aerialvla.vla.flywheel as flywheel
+    import aerialvla.vla.training as training
+
+    data = tmp_path / "round0"
+    data.mkdir()
+    (data / "dagger.json").write_text("{}")
+    seen: list[bool] = []
+
+    def collect(policy, out, **_):
+        seen.append((out / "dagger.json").exists())
+        if len(seen) == 1:
+            raise dagger.RoundMismatch(f"{out} holds another DAgger configuration; give another --out")
+        return SimpleNamespace(summary=lambda: "round 0: recorded")
+
+    def recipe(_recipe, cfg, *, collect, train, **_):
+        collect("expert", data, round=0, beta=1.0, seed=0)
+        train(cfg, [], tmp_path / "out")
+        return tmp_path / "out"
+
+    monkeypatch.setattr(dagger, "collect", collect)
+    monkeypatch.setattr(flywheel, "run_recipe", recipe)
+    monkeypatch.setattr(training, "train", lambda *a, **k: "trained")
+    monkeypatch.setattr(cli, "_benchmark_training_run", lambda workers, progress: tmp_path / "demos")
+    assert cli._benchmark_recipe(resolve({}), Recipe(), tmp_path / "out", resume=True, force=False, workers=1,
+                                 progress=False) == "trained"
+    assert seen == [True, False]  # the second try found the folder gone
+    err = capsys.readouterr().err
+    assert "holds another DAgger configuration" in err and "it is the toolkit's own cache, so it is recorded again" in err
+    assert "round 0: recorded" in err
