@@ -262,14 +262,13 @@ class CheckpointPolicy(Policy):
     privileged = False
     threads = 1
 
-    def __init__(self, folder: Path, meta: dict[str, Any], model: Any, tokenizer: Any, preprocess: Any,
-                 decode: str | None = None) -> None:
+    def __init__(self, folder: Path, meta: dict[str, Any], inputs: InputSettings, model: Any, tokenizer: Any,
+                 preprocess: Any, decode: str | None = None) -> None:
         from aerialvla.vla.decoding import ActionGrammar
         from aerialvla.vla.model import uses_cached_features
         from aerialvla.vla.tokenizer import ExampleEncoder
 
-        self.folder, self.meta = Path(folder), meta
-        self.inputs = checkpoint_inputs(self.folder, meta)
+        self.folder, self.meta, self.inputs = Path(folder), meta, inputs
         # a training run's checkpoint/ is named after its run folder (runs/train/checkpoint -> checkpoint:train)
         named = self.folder.resolve().parent if self.folder.name == "checkpoint" else self.folder
         self.name = f"checkpoint:{named.name}"
@@ -328,8 +327,8 @@ def load_checkpoint_policy(path: Path, *, preset: str | None = None, decode: str
     CheckpointError (one line) for a missing folder, a folder that is not a checkpoint, one trained
     on another action preset than `preset` (when given), or an unknown decode rule."""
     meta = read_meta(path)
-    checkpoint_inputs(path, meta, preset)  # refused before the model loads, as the decode rule
+    inputs = checkpoint_inputs(path, meta, preset)  # refused before the model loads, as the decode rule
     checkpoint_decode(meta, decode)
     device = torch.device("cuda" if meta["kind"] == "lora" and torch.cuda.is_available() else "cpu")
     model, tokenizer, preprocess = load_model(path, meta, device=device)
-    return CheckpointPolicy(path, meta, model, tokenizer, preprocess, decode)
+    return CheckpointPolicy(path, meta, inputs, model, tokenizer, preprocess, decode)

@@ -87,22 +87,20 @@ def test_another_expert_or_recording_is_another_round(round_dir: Path, train_sou
     of either is never resumed into (the make train recipe then records its own cache again)."""
     import aerialvla.eval.expert as expert
 
-    held = (round_dir / DAGGER_FILE).read_bytes()
-    assert json.loads(held)["identity"]["labeller"]["step_m"] == expert.STEP_M
+    before = _tree(round_dir)
+    labeller = json.loads((round_dir / DAGGER_FILE).read_text())["identity"]["labeller"]
+    assert labeller["step_m"] == expert.STEP_M
     monkeypatch.setattr(expert, "STEP_M", expert.STEP_M + 1.0)
     with pytest.raises(RoundMismatch, match="another DAgger configuration"):
         collect("hint", round_dir, source=train_source, settings_args=ARGS, workers=1, progress=False)
     monkeypatch.undo()
-    other = tmp_path / "source"
+    other = tmp_path / "source"  # the same episodes, from a recording.json that says otherwise
     shutil.copytree(train_source, other)
     recording = other / sim.RECORDING_FILE
     recording.write_text(recording.read_text().replace('"seed"', '"seed_"'))
-    mixed = tmp_path / "r1"
-    shutil.copytree(round_dir, mixed)
-    (mixed / DAGGER_FILE).write_text((round_dir / DAGGER_FILE).read_text().replace(str(train_source), str(other)))
     with pytest.raises(RoundMismatch, match="another DAgger configuration"):
-        collect("hint", mixed, source=other, settings_args=ARGS, workers=1, progress=False)
-    assert (round_dir / DAGGER_FILE).read_bytes() == held
+        collect("hint", round_dir, source=other, settings_args=ARGS, workers=1, progress=False)
+    assert _tree(round_dir) == before  # nothing written
 
 
 @pytest.mark.parametrize("beta", [-0.1, 1.5, float("nan")])
