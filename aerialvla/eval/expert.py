@@ -16,8 +16,12 @@ When the pose has drifted more than OFF_PLAN_M from the plan it re-plans from th
 ended, but at least LAND_HOVER_M above the ground, and answers LAND there: a demonstration that
 ended hovering (the benchmark's pilot, 2.7-2.9 m up) is landed at its own height, below the first
 image step of the take-off (which climbs VERTICAL_STEP_M), so no take-off frame shows the landing
-height. Vertical legs move VERTICAL_STEP_M per step (the action's whole dz range). It flies the
-embedded world only (it needs the map's geometry), so it cannot be evaluated against a real AirSim.
+height. Vertical legs move VERTICAL_STEP_M per step (the action's whole dz range). The take-off
+flies out while climbing, as the demonstrations' pilot does: one vertical step off the ground, then
+a straight climb onto the first leg (FLY_OUT_RUN_PER_RISE m forward per metre up, steeper where
+that line is not clear, vertical where none is), so the only vertical moves in the air with
+dx = 0 are the final descent's and a turn's. It flies the embedded world only (it needs the map's
+geometry), so it cannot be evaluated against a real AirSim.
 """
 
 from __future__ import annotations
@@ -48,6 +52,8 @@ OFF_PLAN_M = 3.0
 LAND_HOVER_M = 1.0  # the plan ends at least this high (the recorder hands over to land() at 1 m)
 EXTRA_CLIMBS = 3  # altitudes tried above the demonstration's before giving up
 FACE_M = 0.5
+FLY_OUT_RUN_PER_RISE = (1.6, 0.8, 0.4)  # climb-out slopes tried in order (horizontal m per m up)
+FLY_OUT_MARGIN_M = 2.0  # the climb-out joins the first leg at least this short of its end
 
 
 class ExpertPolicy(Policy):
@@ -62,9 +68,11 @@ class ExpertPolicy(Policy):
     def describe(self) -> dict[str, Any]:
         return {**super().describe(), "step_m": STEP_M, "vertical_step_m": VERTICAL_STEP_M,
                 "align_deg": math.degrees(ALIGN_RAD), "off_plan_m": OFF_PLAN_M, "land_hover_m": LAND_HOVER_M,
+                "fly_out_run_per_rise": list(FLY_OUT_RUN_PER_RISE), "fly_out_margin_m": FLY_OUT_MARGIN_M,
                 "rule": "A* plan at the demonstration's cruise altitude to where it ended (at least "
-                        "land_hover_m up); aim step_m ahead on the current leg (vertical_step_m on a vertical "
-                        "one); LAND at the plan's end"}
+                        "land_hover_m up), taking off one vertical step then climbing out onto the first leg "
+                        "at the first clear slope; aim step_m ahead horizontally and vertical_step_m "
+                        "vertically on the current leg; LAND at the plan's end"}
 
     def reset(self, episode: Episode) -> None:
         if episode.scene is None or episode.reference_path is None or episode.target is None:
@@ -92,8 +100,33 @@ class ExpertPolicy(Policy):
             except NoPathError:
                 continue
             plan[-1, 2] = min(self.goal[2], -LAND_HOVER_M)  # NED, ground plane z = 0
-            return plan
+            return plan if airborne else self._fly_out(plan)
         return None
+
+    def _fly_out(self, plan: NDArray) -> NDArray:
+        """The take-off column [start, top, first corner, ...] with its top replaced by one vertical
+        step and a straight climb to a point on the first leg, at the first slope whose line keeps
+        CLEARANCE_M from everything; the plan unchanged when none does."""
+        if len(plan) < 3:
+            return plan
+        start, top, corner = plan[0], plan[1], plan[2]
+        step_up = start.copy()
+        step_up[2] = max(top[2], start[2] - VERTICAL_STEP_M)
+        rise = float(step_up[2] - top[2])
+        leg = corner[:2] - top[:2]
+        length = float(np.hypot(*leg))
+        if rise <= 0.0 or length <= FLY_OUT_MARGIN_M:
+            return plan
+        for run_per_rise in FLY_OUT_RUN_PER_RISE:
+            run = rise * run_per_rise
+            if run > length - FLY_OUT_MARGIN_M:
+                continue
+            join = np.array([*(top[:2] + leg / length * run), top[2]])
+            n = max(2, int(math.ceil(float(np.linalg.norm(join - step_up)) / 0.5)) + 1)
+            line = step_up + (join - step_up) * np.linspace(0.0, 1.0, n)[:, None]
+            if bool((self.world.clearance(line) >= CLEARANCE_M).all()):
+                return np.vstack([start, step_up, join, plan[2:]])
+        return plan
 
     def _segment(self, p: NDArray) -> tuple[NDArray, NDArray, float, float]:
         """The current leg (a, b), the projection parameter t (unclipped) and the distance to it."""
@@ -145,9 +178,11 @@ class ExpertPolicy(Policy):
         if self.k >= len(self.plan) - 1:
             return (0.0, 0.0, 0.0), True
         a, b, t, _ = self._segment(p)
-        length = float(np.linalg.norm(b - a))
-        vertical = math.hypot(*(b - a)[:2]) < VERTICAL_M
-        carrot = a + (b - a) * min(1.0, max(t, 0.0) + (VERTICAL_STEP_M if vertical else STEP_M) / length)
+        run, rise = math.hypot(*(b - a)[:2]), abs(float(b[2] - a[2]))
+        # a level leg advances STEP_M, a vertical one VERTICAL_STEP_M, a climb-out the less of both
+        advance = min(STEP_M / run if run >= VERTICAL_M else math.inf,
+                      VERTICAL_STEP_M / rise if rise > 0.0 else math.inf)
+        carrot = a + (b - a) * min(1.0, max(t, 0.0) + advance)
         fx, fy, fz = world_to_heading(yaw, carrot - p)
         dz = float(np.clip(fz, -5.0, 5.0))
         h = math.hypot(fx, fy)

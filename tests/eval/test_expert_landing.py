@@ -1,17 +1,20 @@
 """The expert lands where the demonstration ended (at least LAND_HOVER_M up) and climbs the
 action's whole dz range per step on a vertical leg, so no image step of its take-off is at the
-height it lands at (a one-frame policy could not tell a take-off from a landing there)."""
+height it lands at (a one-frame policy could not tell a take-off from a landing there); after
+that first step it flies out while climbing, so a vertical move in the air is a descent."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 from evalkit import TINY
 
 from aerialvla.eval.episodes import select_episodes
-from aerialvla.eval.expert import LAND_HOVER_M, VERTICAL_STEP_M, ExpertPolicy
+from aerialvla.eval.expert import FLY_OUT_RUN_PER_RISE, LAND_HOVER_M, STEP_M, VERTICAL_STEP_M, ExpertPolicy
 from aerialvla.policy import Episode
 from aerialvla.sim.simulate import EpisodeProfile, simulate
 
@@ -36,3 +39,35 @@ def test_the_plan_ends_where_the_demonstration_ended_and_take_off_steps_are_whol
     (dx, dz, _), land = expert.label(start, (0.0, 0.0, 0.0, 1.0))
     assert not land and dx == 0.0 and dz == -VERTICAL_STEP_M == -5.0  # the take-off climbs 5 m, not 4
     assert expert.plan[-1, 2] == min(end_z, -LAND_HOVER_M)  # NED: at least 1 m up, else the demo's own hover
+
+
+def test_the_take_off_climbs_one_step_then_flies_out_onto_the_first_leg(tmp_path: Path) -> None:
+    episode = first_episode(tmp_path, TINY)
+    expert = ExpertPolicy(preset="paper")
+    expert.reset(episode)
+    start = np.asarray(episode.reference_path[0], dtype=np.float64)
+    expert.label(tuple(start), (0.0, 0.0, 0.0, 1.0))
+    plan = expert.plan
+    assert plan[1].tolist() == [start[0], start[1], start[2] - VERTICAL_STEP_M]  # one vertical step
+    run = float(np.hypot(*(plan[2, :2] - start[:2])))
+    rise = float(plan[1, 2] - plan[2, 2])
+    assert plan[2, 2] == -expert.altitude and any(run / rise == pytest.approx(r) for r in FLY_OUT_RUN_PER_RISE)
+    # the join lies on the first cruise leg: the climb-out ends heading where the cruise goes
+    leg, out = plan[3, :2] - plan[2, :2], plan[2, :2] - start[:2]
+    assert abs(float(leg[0] * out[1] - leg[1] * out[0])) < 1e-6 * float(np.hypot(*leg) * np.hypot(*out))
+    # on the climb-out, facing along it, the label moves forward and up by the leg's slope
+    heading = math.atan2(out[1], out[0])
+    (dx, dz, dpsi), land = expert.label(tuple(plan[1]), (0.0, 0.0, math.sin(heading / 2), math.cos(heading / 2)))
+    assert not land and abs(dpsi) < 1e-9
+    assert dx == pytest.approx(min(STEP_M, VERTICAL_STEP_M * run / rise))
+    assert -dz == pytest.approx(dx * rise / run)
+
+
+def test_a_blocked_climb_out_keeps_the_vertical_column(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    episode = first_episode(tmp_path, TINY)
+    expert = ExpertPolicy(preset="paper")
+    expert.reset(episode)
+    monkeypatch.setattr(expert.world, "clearance", lambda points: np.zeros(len(points)))
+    start = np.asarray(episode.reference_path[0], dtype=np.float64)
+    plan = expert._make_plan(start, airborne=False)
+    assert plan is not None and plan[1, :2].tolist() == start[:2].tolist() and plan[1, 2] == -expert.altitude
