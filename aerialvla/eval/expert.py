@@ -9,8 +9,12 @@ pose to the demonstration's landing point, at the demonstration's cruise altitud
 CLIMB_STEP_M steps where that altitude has no path), on its own copy of the map with the
 episode's objects spawned as the server spawns them (`catalogue.object_from_asset`). Every step
 it measures the current pose against the plan: it aims at a point STEP_M ahead on the current leg
-(never cutting a corner: the leg ends at its corner), turns in place first when that point is more
-than ALIGN_RAD off its nose, and quantizes the resulting (dx, dz, dpsi) with the labels' codec.
+(never cutting a corner: the leg ends at its corner) and turns towards it: in place when it is more
+than TURN_IN_PLACE_RAD off its nose (the hint then says left, right or rear), else while moving
+forward by that point's distance along the nose, as the demonstrations' pilot turns while flying (a
+turn in place on a forward-left/right hint, whose sector a one-frame policy cannot tell apart,
+oscillates between the two sides without moving); it quantizes the resulting (dx, dz, dpsi) with
+the labels' codec.
 When the pose has drifted more than OFF_PLAN_M from the plan it re-plans from the current pose
 (at cruise level: `plan_path(..., start_column=False)`). The plan ends where the demonstration
 ended, but at least LAND_HOVER_M above the ground, and answers LAND there: a demonstration that
@@ -44,7 +48,8 @@ from aerialvla.sim.world import World
 
 STEP_M = 4.0  # how far ahead on the leg each step aims (the demonstrations fly 2.5-4 m per image step)
 VERTICAL_STEP_M = 5.0  # on a vertical leg: the action's whole dz range (a 5 m command flies about 4.8 m)
-ALIGN_RAD = math.radians(8.0)  # beyond this heading error the expert turns in place before moving
+TURN_IN_PLACE_DEG = 60.0
+TURN_IN_PLACE_RAD = math.radians(TURN_IN_PLACE_DEG)  # beyond this heading error (the forward hints' sectors) it turns in place
 VERTICAL_M = 0.3  # a target point closer than this horizontally is a vertical move
 REACH_M = 0.6  # a corner this close counts as reached
 PASSED_M = 1.5  # a corner passed (beyond its perpendicular) this close counts as reached
@@ -67,12 +72,14 @@ class ExpertPolicy(Policy):
 
     def describe(self) -> dict[str, Any]:
         return {**super().describe(), "step_m": STEP_M, "vertical_step_m": VERTICAL_STEP_M,
-                "align_deg": math.degrees(ALIGN_RAD), "off_plan_m": OFF_PLAN_M, "land_hover_m": LAND_HOVER_M,
+                "turn_in_place_deg": TURN_IN_PLACE_DEG, "off_plan_m": OFF_PLAN_M, "land_hover_m": LAND_HOVER_M,
                 "fly_out_run_per_rise": list(FLY_OUT_RUN_PER_RISE), "fly_out_margin_m": FLY_OUT_MARGIN_M,
                 "rule": "A* plan at the demonstration's cruise altitude to where it ended (at least "
                         "land_hover_m up), taking off one vertical step then climbing out onto the first leg "
                         "at the first clear slope; aim step_m ahead horizontally and vertical_step_m "
-                        "vertically on the current leg; LAND at the plan's end"}
+                        "vertically on the current leg, turning towards that point in place beyond "
+                        "turn_in_place_deg, else while moving by its distance along the nose; LAND at the "
+                        "plan's end"}
 
     def reset(self, episode: Episode) -> None:
         if episode.scene is None or episode.reference_path is None or episode.target is None:
@@ -189,7 +196,9 @@ class ExpertPolicy(Policy):
         if h < VERTICAL_M:
             return (0.0, dz, self._facing(p, yaw)), False
         err = math.atan2(fy, fx)
-        return ((0.0, dz, err) if abs(err) > ALIGN_RAD else (min(h, 5.0), dz, err)), False
+        if abs(err) > TURN_IN_PLACE_RAD:
+            return (0.0, dz, err), False
+        return (min(h * math.cos(err), 5.0), dz, err), False
 
     def _facing(self, p: NDArray, yaw: float) -> float:
         """On a vertical leg, turn towards the next horizontal leg (or, on the last, the target)."""

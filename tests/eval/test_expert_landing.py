@@ -14,7 +14,8 @@ import pytest
 from evalkit import TINY
 
 from aerialvla.eval.episodes import select_episodes
-from aerialvla.eval.expert import FLY_OUT_RUN_PER_RISE, LAND_HOVER_M, STEP_M, VERTICAL_STEP_M, ExpertPolicy
+from aerialvla.eval.expert import (FLY_OUT_RUN_PER_RISE, LAND_HOVER_M, STEP_M, TURN_IN_PLACE_DEG, VERTICAL_STEP_M,
+                                  ExpertPolicy)
 from aerialvla.policy import Episode
 from aerialvla.sim.simulate import EpisodeProfile, simulate
 
@@ -71,3 +72,26 @@ def test_a_blocked_climb_out_keeps_the_vertical_column(tmp_path: Path, monkeypat
     start = np.asarray(episode.reference_path[0], dtype=np.float64)
     plan = expert._make_plan(start, airborne=False)
     assert plan is not None and plan[1, :2].tolist() == start[:2].tolist() and plan[1, 2] == -expert.altitude
+
+
+@pytest.mark.parametrize("off_deg", [30.0, -45.0, 90.0, 150.0])
+def test_a_turn_within_the_forward_sectors_moves_while_turning(tmp_path: Path, off_deg: float) -> None:
+    """On the first cruise leg with the nose off_deg off it: beyond TURN_IN_PLACE_DEG a turn in place,
+    within it forward by the aim point's distance along the nose, turning by the whole error."""
+    episode = first_episode(tmp_path, TINY)
+    expert = ExpertPolicy(preset="paper")
+    expert.reset(episode)
+    expert.label(tuple(episode.reference_path[0]), (0.0, 0.0, 0.0, 1.0))
+    a, b = expert.plan[2], expert.plan[3]  # the first cruise leg (here to above the goal), level
+    assert a[2] == b[2] and float(np.hypot(*(b - a)[:2])) > 1.02 * STEP_M / 0.99
+    along = math.atan2(b[1] - a[1], b[0] - a[0])
+    yaw = along - math.radians(off_deg)  # the leg lies off_deg to the right of the nose
+    p = a + (b - a) * 0.01
+    expert.k = 2  # on that leg (as `_advance` would have it after flying there)
+    (dx, dz, dpsi), land = expert.label(tuple(p), (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
+    assert not land and dz == pytest.approx(0.0, abs=1e-9)
+    assert dpsi == pytest.approx(math.radians(off_deg), abs=0.02)  # the aim point is STEP_M ahead on the leg
+    if abs(off_deg) > TURN_IN_PLACE_DEG:
+        assert dx == 0.0
+    else:
+        assert dx == pytest.approx(STEP_M * math.cos(dpsi), rel=1e-6)
