@@ -7,18 +7,23 @@ never show a traceback.
 
 from __future__ import annotations
 
+import inspect as signatures  # `inspect` is a command here
 import os
 import shutil
 import sys
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn, Optional
 
 import typer
 
 from aerialvla import __version__
-from aerialvla.errors import AerialVLAError
-from pipeline.executors import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_RETRIES  # constants: Ray is imported only when used
+from aerialvla.errors import AerialVLAError, OutPathError
+from aerialvla.paths import CHECKPOINT, DATA_CARDS, EVAL_DATA, EVAL_OUT, TRAIN_DATA, TRAIN_OUT, check_out_path
+from pipeline.executors import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_RETRIES, default_workers  # Ray: imported when used
 from stages import STAGE_ORDER  # names only: the stage modules are imported when a command runs
+
+if TYPE_CHECKING:
+    from aerialvla.curate import CurateReport
 
 app = typer.Typer(
     help="Turn drone flight recordings (TravelUAV layout) into auditable VLA training data.",
@@ -35,29 +40,15 @@ app.add_typer(stage_app, name="stage")
 app.add_typer(sim_app, name="sim")
 app.add_typer(export_app, name="export")
 
-DEFAULT_EMBEDDED = Path("data/embedded")
-DEFAULT_RUNS = Path("runs")
-DEFAULT_CARDS = Path("data_cards")
 
-
-def fail(message: str) -> None:
+def fail(message: str) -> NoReturn:
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(2)
 
 
-def _check_out_path(path: Path, option: str, *, folder: bool = True) -> None:
-    """Before any work: `path` can be written as a folder (`folder`) or a file, so a run is not
-    left half-made by an existing file where a folder goes, a folder where a file goes, or a path
-    under a file."""
-    if path.exists() and path.is_dir() != folder:
-        fail(f"{option} {path} is {'a file, not a folder' if folder else 'a folder, not a file'}")
-    parent = next((p for p in path.parents if p.exists()), None)
-    if parent is not None and not parent.is_dir():
-        fail(f"{option} {path} cannot be made: {parent} is not a folder")
-
-
-def _default_workers() -> int:
-    return max(1, min(os.cpu_count() or 1, 8))
+def _say(message: str) -> None:
+    """A line of a command's log: stderr, so that stdout holds only its result."""
+    typer.echo(message, err=True)
 
 
 SourceOpt = Annotated[Optional[Path], typer.Option("--source", help="Folder holding the MAP/UUID/ trajectory folders. "
@@ -92,91 +83,6 @@ RayRootOpt = Annotated[Optional[Path], typer.Option("--ray-root", help="With --e
                        "Default: the workers see them at the same paths.")]
 
 
-def recorded_path(path: Path) -> str:
-    """How a run records an input location: as given when it is a plain relative path, else the
-    folder's name, so no manifest, card or shard holds a path of this machine."""
-    if not path.is_absolute() and ".." not in path.parts and path.parts:
-        return path.as_posix()
-    return path.resolve().name
-
-
-def _context(source: Path | None, out: Path | None, config: Path | None, preset: str | None,
-             splits: Path | None, spawn_areas: Path | None, license: str | None, progress: bool,
-             card_dir: Path | None = None) -> tuple[Any, dict[str, Any]]:
-    """The run's context and manifest header, every input checked before --out is made;
-    `card_dir`: the folder the data card's folder (CARD_DIR/NAME) goes in, checked too."""
-    from aerialvla.config import load_config_file, resolve
-    from aerialvla.run_manifest import header
-    from pipeline.stage import RunContext
-    from stages.sources import check_source
-
-    overrides: dict[str, Any] = load_config_file(config) if config else {}
-    if preset:
-        overrides["preset"] = preset
-    if license:
-        overrides["dataset"] = {**overrides.get("dataset", {}), "license": license}
-    cfg = resolve(overrides)  # a bad preset or config fails here, before any source is prepared
-    for label, path, kind in (("splits folder", splits, "folder"), ("spawn-area table", spawn_areas, "file")):
-        if path is not None and not path.exists():
-            fail(f"{label} {path} does not exist")
-        if path is not None and path.is_dir() != (kind == "folder"):
-            fail(f"{label} {path} is not a {kind}")
-    if source is None:
-        source = _embedded_source(progress)
-    check_source(source)
-    cfg["name"] = cfg["name"] or source.resolve().name
-    out = out or DEFAULT_RUNS / cfg["name"]
-    _check_out_path(out, "--out")
-    if card_dir is not None:
-        from aerialvla.datacard import card_folder
-
-        _check_out_path(card_folder(card_dir, cfg["name"]), "--card-dir")
-    out = out.resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    inputs = {"splits_dir": str(splits.resolve()) if splits else None,
-              "spawn_areas": str(spawn_areas.resolve()) if spawn_areas else None}
-    ctx = RunContext(out_dir=out, source_root=source.resolve(), config=cfg, inputs=inputs)
-    hdr = header(name=cfg["name"], source=recorded_path(source), license=cfg["dataset"]["license"],
-                 splits=recorded_path(splits) if splits else None,
-                 spawn_areas=recorded_path(spawn_areas) if spawn_areas else None, config=cfg)
-    return ctx, hdr
-
-
-def _embedded_source(progress: bool) -> Path:
-    """The embedded world's default recording, simulated once into data/embedded/."""
-    from aerialvla.sim.simulate import default_recording
-
-    return default_recording(DEFAULT_EMBEDDED, progress=progress)
-
-
-def _check_executor(executor: str, ray_address: str | None, ray_root: Path | None) -> None:
-    """Before any work (the default source may take a minute to simulate): a known executor, installed."""
-    from pipeline.executors import check_executor
-
-    for option, value in (("--ray-address", ray_address), ("--ray-root", ray_root)):
-        if value is not None and executor != "ray":
-            fail(f"{option} needs --executor ray")
-    if ray_root is not None and not ray_root.is_dir():
-        fail(f"--ray-root {ray_root} is not a folder")
-    check_executor(executor, ray_address)
-
-
-def _open_executor(executor: str, workers: int | None, ray_address: str | None, ray_retries: int, ray_timeout: float,
-                   ray_root: Path | None, ctx: Any, stages: Any) -> Any:
-    from pipeline.executors import open_executor
-    from pipeline.run import stage_modules
-
-    root = ray_root.resolve() if ray_root is not None else None
-    if root is not None:
-        named = [("run folder", ctx.out_dir), ("source", ctx.source_root), *((k, v) for k, v in ctx.inputs.items() if v)]
-        for what, path in named:
-            if not Path(path).is_relative_to(root):
-                fail(f"the {what.replace('_', ' ')} {path} is not under --ray-root {ray_root}")
-    return open_executor(executor, workers=workers if executor == "ray" else workers or _default_workers(),
-                         preload=stage_modules(stages), address=ray_address, retries=ray_retries,
-                         connect_timeout_s=ray_timeout, root=None if root is None else str(root))
-
-
 def _run_errors() -> tuple[type[Exception], ...]:
     """The failures a run reports in one line: bad input, an executor that cannot run, tasks that failed."""
     from pipeline.executors import ExecutorError
@@ -187,19 +93,12 @@ def _run_errors() -> tuple[type[Exception], ...]:
     return AerialVLAError, ExecutorError, ReconciliationError, StageOrderError, TaskFailedError, WorkerMismatchError
 
 
-def _print_stage(report: Any) -> None:
-    c = report.manifest["counts"]
-    drops = ", ".join(f"{k} {v}" for k, v in {**c["dropped"], **c["quarantined"]}.items()) or "none"
-    state = "up to date, skipped" if report.skipped else f"{report.tasks_run}/{report.tasks} tasks run"
-    typer.echo(f"  {report.name:<9} in {c['in']:>7}  kept {c['kept']:>7}  out: {drops}  ({state})", err=True)
-
-
 @app.command()
 def curate(
     source: SourceOpt = None, out: OutOpt = None, config: ConfigOpt = None, preset: PresetOpt = None,
     workers: CurateWorkersOpt = None, splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
     license: LicenseOpt = None,
-    card_dir: Annotated[Path, typer.Option("--card-dir", help="Where the data card goes (one folder per dataset).")] = DEFAULT_CARDS,
+    card_dir: Annotated[Path, typer.Option("--card-dir", help="Where the data card goes (one folder per dataset).")] = DATA_CARDS,
     executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = DEFAULT_RETRIES,
     ray_timeout: RayTimeoutOpt = DEFAULT_CONNECT_TIMEOUT_S, ray_root: RayRootOpt = None, quiet: QuietOpt = False,
 ) -> None:
@@ -211,62 +110,34 @@ def curate(
 
     With `--executor ray` the per-trajectory chains and the shard tasks run as Ray tasks, on a Ray
     started here or on the cluster at `--ray-address`; the bytes written are the same."""
-    from aerialvla.datacard import card_folder
-    from aerialvla.run_manifest import RunManifest
-    from pipeline.run import run_pipeline
-    from stages import all_stages
+    report = _curation(**locals())  # every parameter is an option of the curation
+    m = report.manifest
+    t, g = m.totals, m.geofilter
+    _say(f"frames in {t.received}: kept {t.kept}, dropped {t.dropped} (geofilter {g.drop_percent_of_input:.2f}% "
+         f"of input, {g.evasions} evasions kept), quarantined {t.quarantined}")
+    _say(f"shards: {len(m.shards)} files in {report.out / 'shards'}; ledger {report.out / 'ledger.parquet'}; "
+         f"data card {report.card}")
+
+
+def _curation(only: str | None = None, *, quiet: bool, **options: Any) -> CurateReport:
+    """The body `curate` and every `stage` command share: one curation of their options."""
+    from aerialvla.curate import CurateOptions
+    from aerialvla.curate import curate as run_curation
 
     try:
-        _check_executor(executor, ray_address, ray_root)
-        ctx, header = _context(source, out, config, preset, splits, spawn_areas, license, not quiet, card_dir)
-        stages = all_stages()
-        with _open_executor(executor, workers, ray_address, ray_retries, ray_timeout, ray_root, ctx, stages) as ex:
-            typer.echo(f"curating {header['dataset']['source']} -> {ctx.out_dir} (preset {ctx.config['preset']}, "
-                       f"{ex.describe()})", err=True)
-            report = run_pipeline(stages, ctx, executor=ex, progress=not quiet, header=header, on_stage=_print_stage)
-        card = _write_cards(ctx.out_dir, card_folder(card_dir, ctx.config["name"]))
-        m = RunManifest.from_json(report.manifest)
+        return run_curation(CurateOptions(only=only, progress=not quiet, **options), log=_say)
     except _run_errors() as e:
         fail(str(e))
-    t, g = m.totals, m.geofilter
-    typer.echo(f"frames in {t.received}: kept {t.kept}, dropped {t.dropped} (geofilter {g.drop_percent_of_input:.2f}% "
-               f"of input, {g.evasions} evasions kept), quarantined {t.quarantined}", err=True)
-    typer.echo(f"shards: {len(m.shards)} files in {ctx.out_dir / 'shards'}; ledger {ctx.out_dir / 'ledger.parquet'}; "
-               f"data card {card}", err=True)
-
-
-def _write_cards(run: Path, card_dir: Path) -> Path:
-    """The card beside the shards (so RUN is a dataset folder whose data_files resolve), and a copy
-    in the project's data_cards/ folder."""
-    import shutil
-
-    from aerialvla.datacard import write_data_card
-
-    card = write_data_card(run, run)
-    shutil.copytree(run / "plots", card_dir / "plots", dirs_exist_ok=True)
-    shutil.copyfile(card, card_dir / "README.md")
-    return card_dir / "README.md"
 
 
 def _make_stage_command(name: str) -> None:
-    def command(
-        source: SourceOpt = None, out: OutOpt = None, config: ConfigOpt = None, preset: PresetOpt = None,
-        workers: CurateWorkersOpt = None, splits: SplitsOpt = None, spawn_areas: SpawnOpt = None,
-        executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = DEFAULT_RETRIES,
-        ray_timeout: RayTimeoutOpt = DEFAULT_CONNECT_TIMEOUT_S, ray_root: RayRootOpt = None, quiet: QuietOpt = False,
-    ) -> None:
-        from pipeline.run import run_pipeline
-        from stages import all_stages
+    """`stage NAME`: curate's options but --license and --card-dir (one stage writes no card)."""
+    def command(**options: Any) -> None:
+        _curation(name, **options)
 
-        try:
-            _check_executor(executor, ray_address, ray_root)
-            ctx, _ = _context(source, out, config, preset, splits, spawn_areas, None, not quiet)
-            stages = all_stages()
-            with _open_executor(executor, workers, ray_address, ray_retries, ray_timeout, ray_root, ctx, stages) as ex:
-                run_pipeline(stages, ctx, executor=ex, progress=not quiet, only=name, on_stage=_print_stage)
-        except _run_errors() as e:
-            fail(str(e))
-
+    params = signatures.signature(curate, eval_str=True).parameters.values()  # what typer reads the options from
+    command.__signature__ = signatures.Signature(  # type: ignore[attr-defined]
+        [p for p in params if p.name not in ("license", "card_dir")])
     command.__doc__ = f"Run the {name} stage alone (skipped when its inputs and config are unchanged)."
     stage_app.command(name)(command)
 
@@ -285,8 +156,6 @@ def inspect(
     """What is in a shard, at a glance: container facts, channels or schema, then the content."""
     from aerialvla.inspect import inspect_file
 
-    if export is not None and frame is None:
-        fail("--export needs --frame N")
     raise typer.Exit(inspect_file(file, frame=frame, export=export, as_json=as_json))
 
 
@@ -325,9 +194,9 @@ def viz(
     """Write a Rerun recording (.rrd, no viewer needed) of the geometry filter's decisions."""
     from aerialvla.viz import write_recording
 
-    if out is not None:  # the default lies in RUN, which the manifest check covers
-        _check_out_path(out, "--out", folder=False)
     try:
+        if out is not None:  # the default lies in RUN, which the manifest check covers
+            check_out_path(out, "--out", folder=False)
         path = write_recording(run, out or run / "geofilter.rrd", source_root=source, max_frames=max_frames)
     except (AerialVLAError, FileNotFoundError) as e:
         fail(str(e))
@@ -340,13 +209,12 @@ def card(
     card_dir: Annotated[Optional[Path], typer.Option("--card-dir", help="Default: data_cards/NAME.")] = None,
 ) -> None:
     """Regenerate the data card of a run from its manifest and ledger."""
-    from aerialvla.datacard import card_folder
-    from aerialvla.run_manifest import RunManifest
+    from aerialvla.curate import rewrite_card
 
     try:
-        folder = card_dir or card_folder(DEFAULT_CARDS, RunManifest.load(run).dataset.name)
-        _check_out_path(folder, "--card-dir")
-        path = _write_cards(run, folder)
+        path = rewrite_card(run, card_dir)
+    except OutPathError as e:
+        fail(str(e))
     except (AerialVLAError, FileNotFoundError) as e:
         fail(f"{run} is not a completed run: {e}")
     typer.echo(f"wrote {path}")
@@ -398,7 +266,7 @@ def simulate(
                                                        "the option): train, test_seen, test_unseen_object, test_unseen_map.")] = None,
     images: Annotated[bool, typer.Option("--images/--no-images", help="Write the camera images (curation needs them; "
                                          "a closed-loop evaluation set does not).")] = True,
-    workers: WorkersOpt = _default_workers(),
+    workers: WorkersOpt = default_workers(),
     quiet: QuietOpt = False,
 ) -> None:
     """Record expert demonstrations in the embedded world, in the TravelUAV layout.
@@ -410,48 +278,13 @@ def simulate(
 
     if profile not in PROFILES:
         fail(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
-    _check_out_path(out, "--out")
     try:
+        check_out_path(out, "--out")
         report = run_simulation(out, maps or list(DEFAULT_MAPS), episodes, seed, workers, not quiet,
                                 profile=PROFILES[profile], splits=split, images=images)
     except (AerialVLAError, KeyError, ValueError) as e:
         fail(str(e))
     typer.echo(report.summary())
-
-
-DEFAULT_TRAIN_DATA = Path("data/benchmark/train")
-DEFAULT_TRAIN_RUN = Path("runs/benchmark-train")
-DEFAULT_TRAIN_OUT = Path("runs/train")
-
-
-def _benchmark_training_run(workers: int, progress: bool) -> Path:
-    """`make train`'s data: the benchmark's training set, recorded once into data/benchmark/train/
-    (`sim.simulate.training_recording`), curated with the default preset into runs/benchmark-train/
-    (completed stages are skipped), its data card in data_cards/benchmark-train/."""
-    from aerialvla.sim.simulate import training_recording
-
-    report = training_recording(DEFAULT_TRAIN_DATA, progress=progress, workers=workers)
-    if report.missing:
-        raise AerialVLAError(f"the training recording lacks {len(report.missing)} episode(s): {report.summary()}")
-    return _curate_default(DEFAULT_TRAIN_DATA, DEFAULT_TRAIN_RUN, workers, progress,
-                           card_dir=DEFAULT_CARDS / DEFAULT_TRAIN_RUN.name)
-
-
-def _curate_default(source: Path, run: Path, workers: int, progress: bool, *, card_dir: Path | None = None) -> Path:
-    """Curate `source` into `run` with the default config (completed stages are skipped); its card
-    beside it, and copied into `card_dir` when given."""
-    from aerialvla.datacard import write_data_card
-    from pipeline.run import run_pipeline
-    from stages import all_stages
-
-    ctx, header = _context(source, run, None, None, None, None, None, progress)
-    typer.echo(f"curating {source} -> {run} (preset {ctx.config['preset']})", err=True)
-    run_pipeline(all_stages(), ctx, workers=workers, progress=progress, header=header, on_stage=_print_stage)
-    if card_dir is not None:
-        _write_cards(ctx.out_dir, card_dir)
-    else:
-        write_data_card(ctx.out_dir, ctx.out_dir)
-    return run
 
 
 def _benchmark_recipe(cfg: Any, recipe: Any, out: Path, *, resume: bool, force: bool, workers: int,
@@ -460,36 +293,35 @@ def _benchmark_recipe(cfg: Any, recipe: Any, out: Path, *, resume: bool, force: 
     (`vla.flywheel`); the last training's report."""
     from dataclasses import replace
 
+    from aerialvla.curate import benchmark_training_run, curate_default
     from aerialvla.eval.dagger import RoundMismatch, collect
     from aerialvla.vla.flywheel import RECIPE_FEATURES, run_recipe
     from aerialvla.vla.training import train as run_training
 
-    demos = _benchmark_training_run(workers, progress)
+    demos = benchmark_training_run(workers=workers, progress=progress, log=_say)
     reports: list[Any] = []
-
-    def say(m: str) -> None:
-        typer.echo(m, err=True)
 
     def fly(policy: str, data: Path, *, round: int, beta: float, seed: int) -> None:
         def record() -> Any:
-            return collect(policy, data, source=DEFAULT_TRAIN_DATA, workers=workers, progress=progress,
+            return collect(policy, data, source=TRAIN_DATA, workers=workers, progress=progress,
                            settings_args=dict(round=round, beta=beta, seed=seed))
 
         try:
             report = record()
         except RoundMismatch as e:  # data/dagger/round<r> is the recipe's own cache, never a user's folder
-            say(f"{e}: it is the toolkit's own cache, so it is recorded again")
+            _say(f"{e}: it is the toolkit's own cache, so it is recorded again")
             shutil.rmtree(data)
             report = record()
-        say(report.summary())
+        _say(report.summary())
 
     def train_on(c: Any, runs: list[Path], to: Path) -> None:
-        reports.append(run_training(c, runs, to, resume=resume, force=force, progress=progress, log=say))
+        reports.append(run_training(c, runs, to, resume=resume, force=force, progress=progress, log=_say))
 
     if cfg.feature_cache is None:  # every round's training reuses the features of the runs before it
         cfg = replace(cfg, feature_cache=str(RECIPE_FEATURES))
-    run_recipe(recipe, cfg, demos=demos, source=DEFAULT_TRAIN_DATA, final=out,
-               curate=lambda s, r: _curate_default(s, r, workers, progress), collect=fly, train=train_on, log=say)
+    run_recipe(recipe, cfg, demos=demos, source=TRAIN_DATA, final=out,
+               curate=lambda s, r: curate_default(s, r, workers=workers, progress=progress, log=_say), collect=fly,
+               train=train_on, log=_say)
     return reports[-1]
 
 
@@ -498,7 +330,7 @@ def train(
     run: Annotated[Optional[list[Path]], typer.Option("--run", help="A curated run folder (repeat the option for "
                    "several). Default: the embedded benchmark's training set, recorded and curated on first use.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Where the run goes: checkpoint/, training card, metrics, "
-                                      "resumable state.")] = DEFAULT_TRAIN_OUT,
+                                      "resumable state.")] = TRAIN_OUT,
     model: Annotated[str, typer.Option("--model", help="compact: the small Llava trained from the shards "
                                        "(give --base DIR instead for LoRA on a local Llava checkpoint).")] = "compact",
     base: Annotated[Optional[Path], typer.Option("--base", help="A local Llava-family checkpoint folder: LoRA r 64 on its "
@@ -638,7 +470,7 @@ def dagger(
                                       "TravelUAV layout with expert_labels.json, dagger.json, round.json.")],
     source: Annotated[Path, typer.Option("--source", help="The training episodes to fly (their starts, targets, "
                                          "scenes and demonstrations). Default: the embedded benchmark's training "
-                                         "set, recorded on first use.")] = DEFAULT_TRAIN_DATA,
+                                         "set, recorded on first use.")] = TRAIN_DATA,
     maps: Annotated[Optional[list[str]], typer.Option("--maps", help="Only these maps (repeat the option).")] = None,
     episodes: Annotated[Optional[int], typer.Option("--episodes", min=1, help="At most N episodes per map "
                                                     "(in MAP/UUID order). Default: all.")] = None,
@@ -649,7 +481,7 @@ def dagger(
     control: Annotated[str, typer.Option("--control", help="paper or release, as `eval`.")] = "paper",
     decode: Annotated[Optional[str], typer.Option("--decode", help="Override the checkpoint's decoding rule: "
                                                   "greedy, mode, median or mean.")] = None,
-    workers: WorkersOpt = min(2, _default_workers()),
+    workers: WorkersOpt = min(2, default_workers()),
     quiet: QuietOpt = False,
 ) -> None:
     """Fly a policy on training episodes with the expert labelling every state it reaches (DAgger).
@@ -672,10 +504,10 @@ def dagger(
 
         for m in maps or []:  # before the default set is recorded
             check_map_name(m)
-        if source == DEFAULT_TRAIN_DATA:
+        if source == TRAIN_DATA:
             from aerialvla.sim.simulate import training_recording
 
-            training_recording(DEFAULT_TRAIN_DATA, progress=not quiet, workers=workers)
+            training_recording(TRAIN_DATA, progress=not quiet, workers=workers)
         report = collect(policy, out, source=source, maps=maps, episodes=episodes, workers=workers,
                          progress=not quiet, decode=decode,
                          settings_args=dict(round=round_, beta=float(beta), seed=seed, loop=LoopSettings(control=control)))
@@ -688,19 +520,14 @@ def _opt(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.2f}"
 
 
-DEFAULT_EVAL_SOURCE = Path("data/benchmark/eval")
-DEFAULT_EVAL_OUT = Path("runs/eval")
-DEFAULT_CHECKPOINT = Path("runs/train/checkpoint")
-
-
 @app.command("eval")
 def eval_command(
     policy: Annotated[Optional[list[str]], typer.Option("--policy", help="random[:SEED], fixed, hint, expert, or a "
                                                         "checkpoint folder (repeat the option). Default: the four "
-                                                        f"baselines, plus {DEFAULT_CHECKPOINT}/ when `make train` wrote it.")] = None,
+                                                        f"baselines, plus {CHECKPOINT}/ when `make train` wrote it.")] = None,
     source: Annotated[Optional[Path], typer.Option("--source", help="Episodes to fly: MAP/UUID/ trajectory folders "
                                                    "with their split files. Default: the embedded evaluation set "
-                                                   f"{DEFAULT_EVAL_SOURCE}/ (recorded on first use).")] = None,
+                                                   f"{EVAL_DATA}/ (recorded on first use).")] = None,
     splits: Annotated[Optional[list[str]], typer.Option("--splits", help="Splits to fly (repeat the option): test_seen, "
                                                         "test_unseen_object, test_unseen_map, train, unassigned, all. "
                                                         "Default: the three test splits (every trajectory when the "
@@ -708,13 +535,13 @@ def eval_command(
     episodes: Annotated[Optional[int], typer.Option("--episodes", min=1, help="At most N episodes per split "
                                                     "(in MAP/UUID order). Default: all.")] = None,
     out: Annotated[Path, typer.Option("--out", help="Evaluation folder: OUT/POLICY/results in the benchmark's "
-                                      "layout, episodes.parquet, metrics.json; OUT/report.md.")] = DEFAULT_EVAL_OUT,
+                                      "layout, episodes.parquet, metrics.json; OUT/report.md.")] = EVAL_OUT,
     control: Annotated[str, typer.Option("--control", help="paper (velocity along the offset at 1 m/s, free yaw) "
                                          "or release (turn first, then move or climb, brake 0.5 s).")] = "paper",
     preset: Annotated[Optional[str], typer.Option("--preset", help="The baselines' action space and curation defaults: "
                                                   "paper (default) or aerovla. A checkpoint flies with the preset and "
                                                   "inputs it was trained on; a --preset contradicting it is refused.")] = None,
-    workers: WorkersOpt = min(2, _default_workers()),
+    workers: WorkersOpt = min(2, default_workers()),
     seed: Annotated[int, typer.Option("--seed", help="Seeds the baselines (per episode); the same seed gives the same files.")] = 0,
     airsim: Annotated[Optional[str], typer.Option("--airsim", help="HOST:PORT of a running AirSim (real or `sim serve`) "
                                                   "instead of the embedded servers started per worker.")] = None,
@@ -742,20 +569,20 @@ def eval_command(
     from aerialvla.eval.runner import evaluate
 
     specs = list(policy) if policy else list(BASELINES) + (
-        [str(DEFAULT_CHECKPOINT)] if DEFAULT_CHECKPOINT.is_dir() else [])
+        [str(CHECKPOINT)] if CHECKPOINT.is_dir() else [])
     try:
         if preset is not None:  # an unknown name first, before a checkpoint's preset is compared with it
             action_space(preset)
         for spec in specs:  # before the default source is recorded
             check_spec(spec, preset)
         client_package(client)
-        _check_out_path(out, "--out")
+        check_out_path(out, "--out")
         address = parse_address(airsim) if airsim else None
         if source is None:
             from aerialvla.sim.simulate import evaluation_recording
 
-            evaluation_recording(DEFAULT_EVAL_SOURCE, progress=not quiet, workers=workers)
-            source = DEFAULT_EVAL_SOURCE
+            evaluation_recording(EVAL_DATA, progress=not quiet, workers=workers)
+            source = EVAL_DATA
         results = evaluate(specs, source=source, out=out, splits=splits, per_split=episodes, control=control,
                            preset=preset, workers=workers, seed=seed, airsim=address, client=client, rrd=rrd,
                            force=force, spawn_areas=spawn_areas, progress=not quiet, max_steps=max_steps,

@@ -22,6 +22,10 @@ class ConfigError(AerialVLAError, ValueError):
     """A curation config value is unknown or out of range."""
 
 
+class OutPathError(ConfigError):
+    """An output path cannot be the folder or file a command writes there (checked before any work)."""
+
+
 class SettingsError(ConfigError):
     """An AirSim settings.json cannot be read or is not of AirSim's shape."""
 

@@ -9,11 +9,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from pipeline.executors.base import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_RETRIES, Executor, ExecutorError, JobError
-from pipeline.executors.local import InlineExecutor, ProcessExecutor, local_executor
+from pipeline.executors.local import InlineExecutor, ProcessExecutor, default_workers, local_executor
 
 # What callers import from the package: the contract, the local executors and the factory.
 __all__ = ["DEFAULT_CONNECT_TIMEOUT_S", "DEFAULT_RETRIES", "Executor", "ExecutorError", "InlineExecutor", "JobError",
-           "ProcessExecutor", "check_executor", "local_executor", "open_executor"]
+           "ProcessExecutor", "check_executor", "default_workers", "local_executor", "open_executor"]
 
 EXECUTORS = ("local", "ray")
 RAY_INSTALL = "pip install 'aerialvla-data[ray]'"

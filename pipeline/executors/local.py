@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing
+import os
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
@@ -47,3 +48,8 @@ class ProcessExecutor(Executor):
 def local_executor(workers: int, preload: Sequence[str] = ()) -> Executor:
     """The default executor: inline for one worker, local processes otherwise."""
     return InlineExecutor() if workers <= 1 else ProcessExecutor(workers, preload)
+
+
+def default_workers() -> int:
+    """Local worker processes when none are asked for: the CPU count, at most 8."""
+    return max(1, min(os.cpu_count() or 1, 8))

@@ -41,6 +41,7 @@ def test_a_round_folder_of_another_configuration_is_recorded_again_by_the_recipe
     from types import SimpleNamespace
 
     import aerialvla.cli as cli
+    import aerialvla.curate as curate
     import aerialvla.eval.dagger as dagger
     import aerialvla.vla.flywheel as flywheel
     import aerialvla.vla.training as training
@@ -64,7 +65,7 @@ def test_a_round_folder_of_another_configuration_is_recorded_again_by_the_recipe
     monkeypatch.setattr(dagger, "collect", collect)
     monkeypatch.setattr(flywheel, "run_recipe", recipe)
     monkeypatch.setattr(training, "train", lambda *a, **k: "trained")
-    monkeypatch.setattr(cli, "_benchmark_training_run", lambda workers, progress: tmp_path / "demos")
+    monkeypatch.setattr(curate, "benchmark_training_run", lambda **_: tmp_path / "demos")
     assert cli._benchmark_recipe(resolve({}), Recipe(), tmp_path / "out", resume=True, force=False, workers=1,
                                  progress=False) == "trained"
     assert seen == [True, False]  # the second try found the folder gone
