@@ -272,16 +272,12 @@ def simulate(
     """Record expert demonstrations in the embedded world, in the TravelUAV layout.
 
     Episodes already on disk are kept (resume); a failed episode is retried with the next seed."""
-    from aerialvla.sim.maps import DEFAULT_MAPS
-    from aerialvla.sim.simulate import PROFILES
-    from aerialvla.sim.simulate import simulate as run_simulation
+    from aerialvla.sim.simulate import SimulateOptions, record
 
-    if profile not in PROFILES:
-        fail(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    options = SimulateOptions(out=out, maps=maps or (), episodes=episodes, seed=seed, profile=profile, splits=split,
+                              images=images, workers=workers, progress=not quiet)
     try:
-        check_out_path(out, "--out")
-        report = run_simulation(out, maps or list(DEFAULT_MAPS), episodes, seed, workers, not quiet,
-                                profile=PROFILES[profile], splits=split, images=images)
+        report = record(options)
     except (AerialVLAError, KeyError, ValueError) as e:
         fail(str(e))
     typer.echo(report.summary())

@@ -40,7 +40,8 @@ import numpy as np
 from tqdm import tqdm
 
 from aerialvla import fdlibm
-from aerialvla.errors import AerialVLAError
+from aerialvla.errors import AerialVLAError, ConfigError
+from aerialvla.paths import check_out_path
 
 from aerialvla.sim.catalogue import CATALOGUE, place_targets
 from aerialvla.sim.expert import (
@@ -348,6 +349,30 @@ def simulate(
     return SimulationReport(out_dir=out_dir, requested=len(wanted), written=written,
                             present=present, failures=failures, missing=missing,
                             splits=split_entries, wall_s=time.monotonic() - t0)
+
+
+@dataclass(frozen=True)
+class SimulateOptions:
+    """The `simulate` command's recording; `profile` names one of PROFILES."""
+
+    out: Path
+    maps: Sequence[str]  # empty: one map per style (DEFAULT_MAPS)
+    episodes: int
+    seed: int
+    profile: str
+    splits: Collection[str] | None
+    images: bool
+    workers: int
+    progress: bool
+
+
+def record(options: SimulateOptions) -> SimulationReport:
+    """The `simulate` command: the profile's name and the output folder checked before anything is recorded."""
+    if options.profile not in PROFILES:
+        raise ConfigError(f"unknown profile {options.profile!r}; choose one of {', '.join(PROFILES)}")
+    check_out_path(options.out, "--out")
+    return simulate(options.out, options.maps or DEFAULT_MAPS, options.episodes, options.seed, options.workers,
+                    options.progress, profile=PROFILES[options.profile], splits=options.splits, images=options.images)
 
 
 def _collect(results: dict[tuple[str, int], EpisodeResult], failures: list[EpisodeResult], key: tuple[str, int],
