@@ -290,7 +290,7 @@ def _benchmark_recipe(cfg: Any, recipe: Any, out: Path, *, resume: bool, force: 
     from dataclasses import replace
 
     from aerialvla.curate import benchmark_training_run, curate_default
-    from aerialvla.eval.dagger import RoundMismatch, collect
+    from aerialvla.eval.dagger import DaggerOptions, RoundMismatch, collect
     from aerialvla.vla.flywheel import RECIPE_FEATURES, run_recipe
     from aerialvla.vla.training import train as run_training
 
@@ -298,16 +298,14 @@ def _benchmark_recipe(cfg: Any, recipe: Any, out: Path, *, resume: bool, force: 
     reports: list[Any] = []
 
     def fly(policy: str, data: Path, *, round: int, beta: float, seed: int) -> None:
-        def record() -> Any:
-            return collect(policy, data, source=TRAIN_DATA, workers=workers, progress=progress,
-                           settings_args=dict(round=round, beta=beta, seed=seed))
-
+        options = DaggerOptions(policy=policy, out=data, source=TRAIN_DATA, beta=beta, seed=seed, round=round,
+                                workers=workers, progress=progress)
         try:
-            report = record()
+            report = collect(options)
         except RoundMismatch as e:  # data/dagger/round<r> is the recipe's own cache, never a user's folder
             _say(f"{e}: it is the toolkit's own cache, so it is recorded again")
             shutil.rmtree(data)
-            report = record()
+            report = collect(options)
         _say(report.summary())
 
     def train_on(c: Any, runs: list[Path], to: Path) -> None:
@@ -487,26 +485,12 @@ def dagger(
     with the expert's labels (expert_labels.json), so `curate --source OUT` makes shards of it
     and `train --run DEMOS --run ROUND` trains on the aggregate. Never flies a test episode or an
     unseen-map map. A killed round resumes: finished trajectories are kept."""
-    from aerialvla.eval.control import CONTROL_MODES
-    from aerialvla.eval.dagger import collect
-    from aerialvla.eval.loop import LoopSettings
+    from aerialvla.eval.dagger import DaggerOptions, record_round
 
-    if not 0.0 <= beta <= 1.0:
-        fail(f"--beta must be in [0, 1], got {beta}")
-    if control not in CONTROL_MODES:
-        fail(f"unknown --control {control!r}; choose one of {', '.join(CONTROL_MODES)}")
+    options = DaggerOptions(policy=policy, out=out, source=source, maps=maps, episodes=episodes, beta=beta, seed=seed,
+                            round=round_, control=control, decode=decode, workers=workers, progress=not quiet)
     try:
-        from aerialvla.sim.maps import check_map_name
-
-        for m in maps or []:  # before the default set is recorded
-            check_map_name(m)
-        if source == TRAIN_DATA:
-            from aerialvla.sim.simulate import training_recording
-
-            training_recording(TRAIN_DATA, progress=not quiet, workers=workers)
-        report = collect(policy, out, source=source, maps=maps, episodes=episodes, workers=workers,
-                         progress=not quiet, decode=decode,
-                         settings_args=dict(round=round_, beta=float(beta), seed=seed, loop=LoopSettings(control=control)))
+        report = record_round(options)
     except _run_errors() as e:
         fail(str(e))
     typer.echo(report.summary())

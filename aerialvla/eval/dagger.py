@@ -26,6 +26,7 @@ import multiprocessing
 import os
 import shutil
 import sys
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -37,7 +38,7 @@ from tqdm import tqdm
 from aerialvla.actions import dequantize, is_near_zero, parse_action_text, preset as action_space, quantize
 from aerialvla.errors import ConfigError, SimulatorError
 from aerialvla.eval import client as sim_client
-from aerialvla.eval.control import SAMPLES_PER_STEP, execute
+from aerialvla.eval.control import CONTROL_MODES, SAMPLES_PER_STEP, execute
 from aerialvla.eval.episodes import EpisodeSource, select_episodes
 from aerialvla.eval.expert import ExpertPolicy
 from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, LoopSettings, policy_episode
@@ -45,6 +46,7 @@ from aerialvla.eval.registry import check_decode, check_spec, load_policy
 from aerialvla.eval.servers import EmbeddedServer
 from aerialvla.hints import hint_at
 from aerialvla.mosaic import mosaic_jpeg
+from aerialvla.paths import TRAIN_DATA
 from aerialvla.policy import Observation, Policy
 from aerialvla.prompt import build_prompt
 from aerialvla.traveluav.layout import EXPERT_LABELS_FILE, IMAGE_EVERY, ExpertLabel
@@ -425,46 +427,83 @@ def _shutdown() -> None:
     _W.links.clear()
 
 
-def collect(policy: str, out: Path, *, source: Path, settings_args: dict[str, Any], maps: list[str] | None = None,
-            episodes: int | None = None, workers: int = 2, progress: bool = True, decode: str | None = None) -> RoundReport:
-    """One DAgger round: fly `policy` on `source`'s training episodes (at most `episodes` per map,
-    of `maps` when given) and record every flight with the expert's labels into `out`."""
+@dataclass(frozen=True)
+class DaggerOptions:
+    """One round as the `dagger` command, or make train's recipe, asks for it."""
+
+    policy: str  # a load_policy spec: a checkpoint folder or a non-privileged baseline
+    out: Path
+    source: Path = TRAIN_DATA
+    maps: Sequence[str] | None = None
+    episodes: int | None = None  # at most this many per map
+    beta: float = 0.4
+    seed: int = 0
+    round: int = 1
+    control: str = "paper"
+    decode: str | None = None  # the checkpoint's decoding rule, overridden
+    workers: int = 2
+    progress: bool = True
+
+
+def record_round(options: DaggerOptions) -> RoundReport:
+    """The `dagger` command: its options checked, and the embedded training set recorded when it is
+    the source, before the round (`collect`) flies anything."""
+    if not 0.0 <= options.beta <= 1.0:
+        raise ConfigError(f"--beta must be in [0, 1], got {options.beta}")
+    if options.control not in CONTROL_MODES:
+        raise ConfigError(f"unknown --control {options.control!r}; choose one of {', '.join(CONTROL_MODES)}")
+    from aerialvla.sim.maps import check_map_name
+
+    for m in options.maps or []:
+        check_map_name(m)
+    if options.source == TRAIN_DATA:
+        from aerialvla.sim.simulate import training_recording
+
+        training_recording(TRAIN_DATA, progress=options.progress, workers=options.workers)
+    return collect(options)
+
+
+def collect(options: DaggerOptions) -> RoundReport:
+    """One DAgger round: fly the policy on the source's training episodes (at most `episodes` per
+    map, of `maps` when given) and record every flight with the expert's labels into `out`."""
+    policy, source, out = options.policy, Path(options.source), options.out
     check_spec(policy)
-    check_decode(decode)
-    settings = RoundSettings(parent=parent_hash(policy), policy=str(policy), source=str(source), decode=decode,
-                             **settings_args)
+    check_decode(options.decode)
+    settings = RoundSettings(round=options.round, beta=options.beta, seed=options.seed,
+                             loop=LoopSettings(control=options.control), parent=parent_hash(policy), policy=str(policy),
+                             source=str(options.source), decode=options.decode)
     settings = replace(settings, labeller=ExpertPolicy(preset=settings.loop.preset).describe(),
-                       recording=_recording(Path(source)))
+                       recording=_recording(source))
     if settings.load_learner().privileged and settings.beta < 1.0:
         raise ConfigError(f"{policy} is privileged (it sees the pose): DAgger needs a policy that flies from the "
                           "images (only --beta 1, the expert alone, takes one)")
-    chosen = select_episodes(Path(source), splits=["train"] if _has_splits(Path(source)) else None)
-    if maps:
-        unknown = sorted(set(maps) - {e.map_name for e in chosen})
+    chosen = select_episodes(source, splits=["train"] if _has_splits(source) else None)
+    if options.maps:
+        unknown = sorted(set(options.maps) - {e.map_name for e in chosen})
         if unknown:
-            raise ConfigError(f"{source} has no training episode on map(s) {unknown}")
-        chosen = [e for e in chosen if e.map_name in maps]
-    if episodes is not None:
+            raise ConfigError(f"{options.source} has no training episode on map(s) {unknown}")
+        chosen = [e for e in chosen if e.map_name in options.maps]
+    if options.episodes is not None:
         per: dict[str, int] = {}
         kept = []
         for e in chosen:
             per[e.map_name] = per.get(e.map_name, 0) + 1
-            if per[e.map_name] <= episodes:
+            if per[e.map_name] <= options.episodes:
                 kept.append(e)
         chosen = kept
     check_episodes(chosen)
     claim_round(out, settings)
     outcomes: list[EpisodeOutcome] = []
-    bar = tqdm(total=len(chosen), desc=f"dagger round {settings.round}", unit="episode", disable=not progress,
+    bar = tqdm(total=len(chosen), desc=f"dagger round {settings.round}", unit="episode", disable=not options.progress,
                file=sys.stderr)
     try:
-        if workers <= 1:
+        if options.workers <= 1:
             for e in chosen:
                 outcomes.append(run_episode(out, e, settings))
                 bar.update(1)
         else:
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            with ProcessPoolExecutor(max_workers=options.workers, mp_context=ctx) as pool:
                 futures = {pool.submit(run_episode, out, e, settings): e for e in chosen}
                 for f in as_completed(futures):
                     outcomes.append(f.result())

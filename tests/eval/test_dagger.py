@@ -7,6 +7,7 @@ import hashlib
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -15,13 +16,26 @@ from evalkit import SEED, TINY
 
 from aerialvla.actions import action_text, preset, quantize
 from aerialvla.errors import ConfigError, LayoutError
-from aerialvla.eval.dagger import DAGGER_FILE, RoundMismatch, RoundSettings, check_episodes, collect, dagger_uuid
+from aerialvla.eval.dagger import (
+    DAGGER_FILE,
+    DaggerOptions,
+    RoundMismatch,
+    RoundSettings,
+    check_episodes,
+    collect,
+    dagger_uuid,
+)
 from aerialvla.eval.episodes import select_episodes
 from aerialvla.sim import simulate as sim
 from aerialvla.traveluav.layout import CAMERAS, EXPERT_LABELS_FILE, LOG_DIR, depth_dir
 from aerialvla.traveluav.reader import read_expert_labels
 
 ARGS = dict(round=1, beta=0.5, seed=3)
+
+
+def hint_round(out: Path, source: Path, **args: Any) -> DaggerOptions:
+    """A round the hint baseline flies (ARGS, overridden by `args`), in this process, without bars."""
+    return DaggerOptions("hint", out, source, **{**ARGS, **args}, workers=1, progress=False)
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +50,7 @@ def train_source(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def round_dir(train_source: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("round") / "r1"
-    collect("hint", out, source=train_source, settings_args=ARGS, workers=1, progress=False)
+    collect(hint_round(out, train_source))
     return out
 
 
@@ -69,7 +83,7 @@ def test_round_records_every_state_with_the_expert_label(round_dir: Path, train_
 
 def test_a_killed_round_resumes_and_keeps_what_it_recorded(round_dir: Path, train_source: Path) -> None:
     before = _tree(round_dir / "LowTown")
-    report = collect("hint", round_dir, source=train_source, settings_args=ARGS, workers=1, progress=False)
+    report = collect(hint_round(round_dir, train_source))
     assert all(o.reused for o in report.outcomes)
     assert _tree(round_dir / "LowTown") == before
 
@@ -77,7 +91,7 @@ def test_a_killed_round_resumes_and_keeps_what_it_recorded(round_dir: Path, trai
 def test_another_configuration_is_refused_and_nothing_is_written(round_dir: Path, train_source: Path) -> None:
     held = (round_dir / DAGGER_FILE).read_bytes()
     with pytest.raises(ConfigError, match="another DAgger configuration"):
-        collect("hint", round_dir, source=train_source, settings_args={**ARGS, "beta": 0.4}, workers=1, progress=False)
+        collect(hint_round(round_dir, train_source, beta=0.4))
     assert (round_dir / DAGGER_FILE).read_bytes() == held
 
 
@@ -92,14 +106,14 @@ def test_another_expert_or_recording_is_another_round(round_dir: Path, train_sou
     assert labeller["step_m"] == expert.STEP_M
     monkeypatch.setattr(expert, "STEP_M", expert.STEP_M + 1.0)
     with pytest.raises(RoundMismatch, match="another DAgger configuration"):
-        collect("hint", round_dir, source=train_source, settings_args=ARGS, workers=1, progress=False)
+        collect(hint_round(round_dir, train_source))
     monkeypatch.undo()
     other = tmp_path / "source"  # the same episodes, from a recording.json that says otherwise
     shutil.copytree(train_source, other)
     recording = other / sim.RECORDING_FILE
     recording.write_text(recording.read_text().replace('"seed"', '"seed_"'))
     with pytest.raises(RoundMismatch, match="another DAgger configuration"):
-        collect("hint", round_dir, source=other, settings_args=ARGS, workers=1, progress=False)
+        collect(hint_round(round_dir, other))
     assert _tree(round_dir) == before  # nothing written
 
 
@@ -110,8 +124,7 @@ def test_beta_outside_unit_interval_is_refused(beta: float) -> None:
 
 
 def test_beta_one_is_the_expert_alone(train_source: Path, tmp_path: Path) -> None:
-    report = collect("hint", tmp_path / "r0", source=train_source, settings_args={**ARGS, "beta": 1.0, "round": 0},
-                     workers=1, progress=False)
+    report = collect(hint_round(tmp_path / "r0", train_source, beta=1.0, round=0))
     assert all(o.expert_steps == o.steps for o in report.outcomes)
     assert {o.termination for o in report.outcomes} == {"landed_expert"}
 

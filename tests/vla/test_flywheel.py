@@ -51,10 +51,10 @@ def test_a_round_folder_of_another_configuration_is_recorded_again_by_the_recipe
     (data / "dagger.json").write_text("{}")
     seen: list[bool] = []
 
-    def collect(policy, out, **_):
-        seen.append((out / "dagger.json").exists())
+    def collect(options):
+        seen.append((options.out / "dagger.json").exists())
         if len(seen) == 1:
-            raise dagger.RoundMismatch(f"{out} holds another DAgger configuration; give another --out")
+            raise dagger.RoundMismatch(f"{options.out} holds another DAgger configuration; give another --out")
         return SimpleNamespace(summary=lambda: "round 0: recorded")
 
     def recipe(_recipe, cfg, *, collect, train, **_):
