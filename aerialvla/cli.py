@@ -543,30 +543,14 @@ def eval_command(
     OSR and SPL are computed as the benchmark's metric script does, which prints the same numbers on
     OUT/POLICY/results. Finished episodes are reused when nothing changed; an interrupted
     evaluation resumes. Exit 1 when an episode ended in error (simulator lost twice, policy raised)."""
-    from aerialvla.actions import preset as action_space
-    from aerialvla.eval.client import client_package, parse_address
-    from aerialvla.eval.registry import BASELINES, check_spec
-    from aerialvla.eval.runner import evaluate
+    from aerialvla.eval.runner import EvalOptions, evaluate
 
-    specs = list(policy) if policy else list(BASELINES) + (
-        [str(CHECKPOINT)] if CHECKPOINT.is_dir() else [])
+    options = EvalOptions(policies=tuple(policy or ()), source=source, out=out, splits=splits, per_split=episodes,
+                          control=control, preset=preset, workers=workers, seed=seed, airsim=airsim, client=client,
+                          rrd=rrd, force=force, spawn_areas=spawn_areas, progress=not quiet, max_steps=max_steps,
+                          connect_wait_s=connect_timeout, decode=decode)
     try:
-        if preset is not None:  # an unknown name first, before a checkpoint's preset is compared with it
-            action_space(preset)
-        for spec in specs:  # before the default source is recorded
-            check_spec(spec, preset)
-        client_package(client)
-        check_out_path(out, "--out")
-        address = parse_address(airsim) if airsim else None
-        if source is None:
-            from aerialvla.sim.simulate import evaluation_recording
-
-            evaluation_recording(EVAL_DATA, progress=not quiet, workers=workers)
-            source = EVAL_DATA
-        results = evaluate(specs, source=source, out=out, splits=splits, per_split=episodes, control=control,
-                           preset=preset, workers=workers, seed=seed, airsim=address, client=client, rrd=rrd,
-                           force=force, spawn_areas=spawn_areas, progress=not quiet, max_steps=max_steps,
-                           connect_wait_s=connect_timeout, decode=decode)
+        results = evaluate(options)
     except (AerialVLAError, ValueError) as e:
         fail(str(e))
     errors = 0

@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from aerialvla.eval.runner import evaluate  # noqa: E402
+from aerialvla.eval.runner import EvalOptions, evaluate  # noqa: E402
 from aerialvla.sim.simulate import evaluation_recording  # noqa: E402
 from aerialvla.vla.config import load_config_file, resolve  # noqa: E402
 from aerialvla.vla.training import train  # noqa: E402
@@ -55,9 +55,9 @@ def main() -> None:
         train(cfg, args.run, out, resume=True, force=False, progress=False, log=None)
         train_s = time.monotonic() - t0
         for rule in args.decode:
-            results = evaluate([str(out / "checkpoint"), "hint"], source=args.source,
-                               out=args.out / f"eval-{rule or 'own'}", workers=args.workers, progress=False,
-                               decode=rule)
+            results = evaluate(EvalOptions(policies=[str(out / "checkpoint"), "hint"], source=args.source,
+                                           out=args.out / f"eval-{rule or 'own'}", workers=args.workers,
+                                           progress=False, decode=rule))
             for r in results:
                 m = r.metrics["overall"]
                 ends: dict[str, int] = {}

@@ -19,6 +19,7 @@ import hashlib
 import multiprocessing
 import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -33,10 +34,11 @@ from aerialvla.eval import client as sim_client
 from aerialvla.eval.episodes import SPLIT_LABELS, EpisodeSource, land_rate, select_episodes, with_description_seed
 from aerialvla.eval.loop import Flight, LoopSettings, fly, loop_settings
 from aerialvla.eval.metrics import navigation_error, policy_metrics, spl_score
-from aerialvla.eval.registry import BASELINES, check_decode, load_policy
+from aerialvla.eval.registry import BASELINES, check_decode, check_spec, load_policy
 from aerialvla.eval.results import PolicyOutput, folder_name
 from aerialvla.eval.servers import EmbeddedServer
 from aerialvla.inputs import DEFAULT_PRESET, InputSettings
+from aerialvla.paths import CHECKPOINT, EVAL_DATA, EVAL_OUT, check_out_path
 from aerialvla.policy import Policy, PolicySpecError
 from aerialvla.trajectory import path_length
 from pipeline.atomic import write_json_atomic, write_parquet_atomic
@@ -44,6 +46,32 @@ from pipeline.hashing import source_fingerprint, stable_hash
 
 ATTEMPTS = 2
 SERVERS_PER_WORKER = 3  # embedded servers a worker keeps running (least recently used stopped first)
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """An evaluation as the `eval` command (or a script) asks for it. `policies`: load_policy specs
+    (Policy objects only with one worker); none: the baselines, plus make train's checkpoint when
+    it exists."""
+
+    policies: Sequence[str | Policy] = ()
+    source: Path | None = None  # None: the embedded evaluation set, recorded on first use
+    out: Path = EVAL_OUT
+    splits: Sequence[str] | None = None
+    per_split: int | None = None  # at most this many episodes per split
+    control: str = "paper"
+    preset: str | None = None
+    workers: int = 1
+    seed: int = 0
+    airsim: str | None = None  # HOST:PORT of a running AirSim; None: embedded servers
+    client: str = "cosysairsim"
+    rrd: bool = False
+    force: bool = False
+    spawn_areas: Path | None = None
+    progress: bool = True
+    max_steps: int = 200
+    connect_wait_s: float = 20.0
+    decode: str | None = None  # replaces every checkpoint's own decoding rule
 
 
 @dataclass(frozen=True)
@@ -281,40 +309,52 @@ def resolve_policies(specs: list[str | Policy], preset: str | None, options: dic
     return out
 
 
-def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list[str] | None = None,
-             per_split: int | None = None, control: str = "paper", preset: str | None = None, workers: int = 1,
-             seed: int = 0, airsim: tuple[str, int] | None = None, client: str = "cosysairsim", rrd: bool = False,
-             force: bool = False, spawn_areas: Path | None = None, progress: bool = True,
-             max_steps: int = 200, connect_wait_s: float = 20.0, decode: str | None = None) -> list[PolicyResult]:
-    """Evaluate `specs` (load_policy specs; Policy objects only with workers=1) on the episodes of
-    `source` and write EVAL=`out` (see results.py and report.py). A checkpoint flies with the input
-    settings it was trained on (`Policy.inputs`: its mosaic, description seed and action preset),
-    the baselines with the default curation config of `preset` (default: the curation's), which a
-    checkpoint must match when given. `decode` replaces every checkpoint policy's own decode rule
-    (baselines ignore it). Raises the toolkit's named errors for bad input before anything flies."""
+def evaluate(options: EvalOptions) -> list[PolicyResult]:
+    """Evaluate the policies on the episodes of the source and write EVAL=`out` (see results.py and
+    report.py). A checkpoint flies with the input settings it was trained on (`Policy.inputs`: its
+    mosaic, description seed and action preset), the baselines with the default curation config of
+    `preset` (default: the curation's), which a checkpoint must match when given. `decode` replaces
+    every checkpoint policy's own decode rule (baselines ignore it). Raises the toolkit's named
+    errors for bad input before anything flies; for the policies, the client and `out` before the
+    default source is recorded."""
     from aerialvla.eval.control import CONTROL_MODES
     from aerialvla.eval.report import write_report
 
+    specs = list(options.policies) or list(BASELINES) + ([str(CHECKPOINT)] if CHECKPOINT.is_dir() else [])
+    preset, control, max_steps, out = options.preset, options.control, options.max_steps, Path(options.out)
+    if preset is not None:  # an unknown name first, before a checkpoint's preset is compared with it
+        action_space(preset)
+    for spec in specs:
+        if isinstance(spec, str):
+            check_spec(spec, preset)
+    sim_client.client_package(options.client)  # the workers import it only once they fly
+    check_out_path(out, "--out")
+    airsim = sim_client.parse_address(options.airsim) if options.airsim else None
+    source = options.source
+    if source is None:
+        from aerialvla.sim.simulate import evaluation_recording
+
+        evaluation_recording(EVAL_DATA, progress=options.progress, workers=options.workers)
+        source = EVAL_DATA
     if control not in CONTROL_MODES:
         raise ConfigError(f"unknown control mode {control!r}; choose one of {', '.join(CONTROL_MODES)}")
-    check_decode(decode)
-    sim_client.client_package(client)  # the workers import it only once they fly
+    check_decode(options.decode)
     defaults = InputSettings.defaults(preset or DEFAULT_PRESET)
-    episodes = select_episodes(source, splits=splits, per_split=per_split,
-                               description_seed=defaults.description_seed, spawn_areas=spawn_areas)
-    options: dict[str, Any] = {"land_rate": land_rate(episodes, action_space(defaults.preset).land_frames)}
-    if decode is not None:
-        options["decode"] = decode
-    policies = resolve_policies(specs, preset, options, airsim)
-    if workers > 1 and any(spec is None for spec, _ in policies):
+    episodes = select_episodes(source, splits=options.splits, per_split=options.per_split,
+                               description_seed=defaults.description_seed, spawn_areas=options.spawn_areas)
+    policy_options: dict[str, Any] = {"land_rate": land_rate(episodes, action_space(defaults.preset).land_frames)}
+    if options.decode is not None:
+        policy_options["decode"] = options.decode
+    policies = resolve_policies(specs, preset, policy_options, airsim)
+    if options.workers > 1 and any(spec is None for spec, _ in policies):
         raise PolicySpecError("a policy object (not a spec) can only be evaluated with one worker")
     if airsim is not None:
-        sim_client.connect(*airsim, client=client, wait_s=connect_wait_s).close()
-    settings = EvalSettings(loop=loop_settings(defaults, control=control, max_steps=max_steps), seed=seed,
-                            airsim=airsim, client=client, rrd=rrd, connect_wait_s=connect_wait_s)
+        sim_client.connect(*airsim, client=options.client, wait_s=options.connect_wait_s).close()
+    settings = EvalSettings(loop=loop_settings(defaults, control=control, max_steps=max_steps), seed=options.seed,
+                            airsim=airsim, client=options.client, rrd=options.rrd,
+                            connect_wait_s=options.connect_wait_s)
     selection = [e.episode_id for e in episodes]
     code = eval_code_version()
-    out = Path(out)
     for _, policy in policies:  # before any policy's folder is written
         PolicyOutput(out, policy.name).check_folder()
     plans: list[PolicyPlan] = []  # every policy's folder checked (and its config recorded) before anything flies
@@ -324,24 +364,26 @@ def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list
         flown = with_description_seed(episodes, inputs.description_seed)
         own = replace(settings, loop=loop_settings(inputs, control=control, max_steps=max_steps))
         config = {
-            "policy": describe, "control": control, "preset": inputs.preset, "seed": seed, "max_steps": max_steps,
+            "policy": describe, "control": control, "preset": inputs.preset, "seed": options.seed,
+            "max_steps": max_steps,
             "mosaic": {"size": inputs.mosaic_size, "mode": inputs.mosaic_mode, "quality": inputs.mosaic_quality},
             "description_seed": inputs.description_seed,
-            "simulator": f"airsim {airsim[0]}:{airsim[1]}" if airsim else "embedded", "client": client,
+            "simulator": f"airsim {airsim[0]}:{airsim[1]}" if airsim else "embedded", "client": options.client,
             "source": str(source), "source_id": stable_hash(str(Path(source).resolve())),
-            "selection": {"splits": sorted({e.split for e in episodes}), "per_split": per_split,
+            "selection": {"splits": sorted({e.split for e in episodes}), "per_split": options.per_split,
                           "episodes": len(selection), "ids": stable_hash(selection)},
         }
         output = PolicyOutput(out, policy.name)
         plans.append(PolicyPlan(spec, policy, describe, inputs, flown, own, output,
-                                output.prepare(config, flown, force=force)))
+                                output.prepare(config, flown, force=options.force)))
     results: list[PolicyResult] = []
     pool = None
     try:
-        if workers > 1:
-            pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        if options.workers > 1:
+            pool = ProcessPoolExecutor(max_workers=options.workers, mp_context=multiprocessing.get_context("spawn"))
         for plan in plans:
-            results.append(_evaluate_policy(plan, code, options, out, pool, progress))
+            results.append(_evaluate_policy(plan, code=code, policy_options=policy_options, out=out, pool=pool,
+                                            progress=options.progress))
     finally:
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -350,7 +392,7 @@ def evaluate(specs: list[str | Policy], *, source: Path, out: Path, splits: list
     return results
 
 
-def _evaluate_policy(plan: PolicyPlan, code: str, options: dict[str, Any], out: Path,
+def _evaluate_policy(plan: PolicyPlan, *, code: str, policy_options: dict[str, Any], out: Path,
                      pool: ProcessPoolExecutor | None, progress: bool) -> PolicyResult:
     spec, policy, describe, episodes, settings, output = (plan.spec, plan.policy, plan.describe, plan.episodes,
                                                           plan.settings, plan.output)
@@ -363,8 +405,9 @@ def _evaluate_policy(plan: PolicyPlan, code: str, options: dict[str, Any], out: 
         if row is not None:
             rows[e.episode_id] = {**row, "reused": True}
             continue
-        todo.append(Task(spec or "", tuple(sorted(spec_options(spec or "", options).items())), out, policy.name, e,
-                         settings, fingerprint, episode_seed(settings.seed, e.episode_id)))
+        given = tuple(sorted(spec_options(spec or "", policy_options).items()))
+        todo.append(Task(spec or "", given, out, policy.name, e, settings, fingerprint,
+                         episode_seed(settings.seed, e.episode_id)))
     todo.sort(key=lambda t: (t.episode.map_name, t.episode.uuid))  # one map after another: fewer server starts
     result.reused, result.flown = len(rows), len(todo)
     bar = tqdm(total=len(episodes), initial=len(rows), desc=f"eval {policy.name}", unit="episode",

@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from vla_factory import RUN_CONFIG, TINY, make_run, tiny_config
 
 from aerialvla.cli import app
-from aerialvla.eval.runner import evaluate
+from aerialvla.eval.runner import EvalOptions, evaluate
 from aerialvla.eval.results import safe_name
 from aerialvla.inputs import InputSettings
 from aerialvla.mosaic import mosaic_jpeg
@@ -88,8 +88,8 @@ def test_the_checkpoint_flies_with_its_own_inputs_and_the_baseline_with_the_defa
     policy = load_policy(str(aerovla_checkpoint))  # no preset given: the checkpoint's own
     seen = recording(policy)
     out = tmp_path / "eval"
-    results = {r.name: r for r in evaluate([policy, "hint"], source=tiny_source, out=out, splits=["test_seen"],
-                                           max_steps=3, progress=False)}
+    results = {r.name: r for r in evaluate(EvalOptions(policies=[policy, "hint"], source=tiny_source, out=out,
+                                                       splits=["test_seen"], max_steps=3, progress=False))}
     mine = results["checkpoint:aerovla-train"]
     front, down = first_views(out, mine)
     assert seen[0].image_jpeg == mosaic_jpeg(decode_png(front), decode_png(down), size=224, mode="aerovla", quality=80)
@@ -152,7 +152,8 @@ def test_a_checkpoint_from_before_the_settings_were_recorded_flies_as_before(tra
                                                 "written before the input settings were recorded)")
     seen = [recording(p) for p in policies]
     out = tmp_path / "eval"
-    results = evaluate(policies, source=tiny_source, out=out, splits=["test_seen"], max_steps=3, progress=False)
+    results = evaluate(EvalOptions(policies=policies, source=tiny_source, out=out, splits=["test_seen"], max_steps=3,
+                                   progress=False))
     assert [r.name for r in results] == ["checkpoint:out", "checkpoint:old"]
     front, down = first_views(out, results[0])
     assert seen[0][0].image_jpeg == mosaic_jpeg(decode_png(front), decode_png(down), size=224, mode="direct", quality=95)

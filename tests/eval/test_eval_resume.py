@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from evalkit import tree
 
-from aerialvla.eval.runner import evaluate
+from aerialvla.eval.runner import EvalOptions, evaluate
 
 
 def children(pid: int) -> list[int]:
@@ -54,6 +54,6 @@ def test_sigkill_then_rerun(tiny_source: Path, tmp_path: Path):
     assert again.returncode == 0, again.stderr
     reused = sum(int(line.split(" reused")[0].rsplit(" ", 1)[1]) for line in again.stdout.splitlines() if " reused" in line)
     assert reused == finished >= 2
-    evaluate(["hint", "expert"], source=tiny_source, out=tmp_path / "clean", progress=False)
+    evaluate(EvalOptions(policies=["hint", "expert"], source=tiny_source, out=tmp_path / "clean", progress=False))
     assert tree(out) == tree(tmp_path / "clean")
     assert not list(out.rglob(".staging/*"))

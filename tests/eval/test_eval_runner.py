@@ -18,7 +18,7 @@ import pytest
 from aerialvla.errors import EvalOutputError
 from aerialvla.eval import runner
 from aerialvla.eval.baselines import HintPolicy
-from aerialvla.eval.runner import evaluate
+from aerialvla.eval.runner import EvalOptions, evaluate
 from aerialvla.traveluav.reader import list_ticks, read_descriptions, read_log_ticks
 from evalkit import script_metrics, tree
 
@@ -26,7 +26,7 @@ POLICIES = ["random", "fixed", "hint", "expert"]
 
 
 def run(source: Path, out: Path, specs=POLICIES, **kw):
-    return {r.name: r for r in evaluate(specs, source=source, out=out, progress=False, **kw)}
+    return {r.name: r for r in evaluate(EvalOptions(policies=specs, source=source, out=out, progress=False, **kw))}
 
 
 @pytest.fixture(scope="module")
@@ -154,7 +154,8 @@ class KillServer(HintPolicy):
 
 def test_a_server_dying_mid_episode_is_an_error_attempt_retried_on_a_fresh_server(w1, tiny_source: Path, tmp_path: Path):
     out, _ = w1
-    [result] = evaluate([KillServer()], source=tiny_source, out=tmp_path / "fault", splits=["test_seen"], progress=False)
+    [result] = evaluate(EvalOptions(policies=[KillServer()], source=tiny_source, out=tmp_path / "fault",
+                                    splits=["test_seen"], progress=False))
     [row] = result.rows
     assert (row["attempts"], row["termination"] == "error") == (2, False)
     assert re.match(r"attempt 1: the AirSim server at 127\.0\.0\.1:\d+ stopped answering", row["errors"])
@@ -165,8 +166,8 @@ def test_a_server_dying_mid_episode_is_an_error_attempt_retried_on_a_fresh_serve
 
 
 def test_an_episode_failing_twice_is_recorded_as_error_not_scored_and_flown_again_later(tiny_source: Path, tmp_path: Path):
-    [result] = evaluate([KillServer(always=True)], source=tiny_source, out=tmp_path / "e", splits=["test_seen"],
-                        progress=False)
+    [result] = evaluate(EvalOptions(policies=[KillServer(always=True)], source=tiny_source, out=tmp_path / "e",
+                                    splits=["test_seen"], progress=False))
     [row] = result.rows
     assert (row["termination"], row["attempts"], row["folder"]) == ("error", 2, None)
     assert row["errors"].count("stopped answering") == 2
@@ -174,5 +175,6 @@ def test_an_episode_failing_twice_is_recorded_as_error_not_scored_and_flown_agai
     metrics = json.loads((tmp_path / "e" / "hint" / "metrics.json").read_text())
     assert (metrics["errors"], metrics["scored"], metrics["overall"]["full"]["n"]) == (1, 0, 0)
     assert "Episodes in error" in (tmp_path / "e" / "report.md").read_text()
-    [retry] = evaluate(["hint"], source=tiny_source, out=tmp_path / "e", splits=["test_seen"], progress=False)
+    [retry] = evaluate(EvalOptions(policies=["hint"], source=tiny_source, out=tmp_path / "e", splits=["test_seen"],
+                                   progress=False))
     assert (retry.reused, retry.flown, retry.rows[0]["termination"] != "error") == (0, 1, True)
