@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import inspect as signatures  # `inspect` is a command here
 import os
-import shutil
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, NoReturn, Optional
@@ -283,42 +282,6 @@ def simulate(
     typer.echo(report.summary())
 
 
-def _benchmark_recipe(cfg: Any, recipe: Any, out: Path, *, resume: bool, force: bool, workers: int,
-                      progress: bool) -> Any:
-    """`make train` without --run: the demonstrations, the expert's flights, DAgger rounds
-    (`vla.flywheel`); the last training's report."""
-    from dataclasses import replace
-
-    from aerialvla.curate import benchmark_training_run, curate_default
-    from aerialvla.eval.dagger import DaggerOptions, RoundMismatch, collect
-    from aerialvla.vla.flywheel import RECIPE_FEATURES, run_recipe
-    from aerialvla.vla.training import train as run_training
-
-    demos = benchmark_training_run(workers=workers, progress=progress, log=_say)
-    reports: list[Any] = []
-
-    def fly(policy: str, data: Path, *, round: int, beta: float, seed: int) -> None:
-        options = DaggerOptions(policy=policy, out=data, source=TRAIN_DATA, beta=beta, seed=seed, round=round,
-                                workers=workers, progress=progress)
-        try:
-            report = collect(options)
-        except RoundMismatch as e:  # data/dagger/round<r> is the recipe's own cache, never a user's folder
-            _say(f"{e}: it is the toolkit's own cache, so it is recorded again")
-            shutil.rmtree(data)
-            report = collect(options)
-        _say(report.summary())
-
-    def train_on(c: Any, runs: list[Path], to: Path) -> None:
-        reports.append(run_training(c, runs, to, resume=resume, force=force, progress=progress, log=_say))
-
-    if cfg.feature_cache is None:  # every round's training reuses the features of the runs before it
-        cfg = replace(cfg, feature_cache=str(RECIPE_FEATURES))
-    run_recipe(recipe, cfg, demos=demos, source=TRAIN_DATA, final=out,
-               curate=lambda s, r: curate_default(s, r, workers=workers, progress=progress, log=_say), collect=fly,
-               train=train_on, log=_say)
-    return reports[-1]
-
-
 @app.command()
 def train(
     run: Annotated[Optional[list[Path]], typer.Option("--run", help="A curated run folder (repeat the option for "
@@ -359,7 +322,6 @@ def train(
     (`aerialvla-data torchrun ... train ...`), each process is one rank of a data-parallel run
     (docs/distributed-training.md)."""
     from aerialvla.actions import AXES
-    from aerialvla.vla.config import load_config_file, resolve
     from aerialvla.vla.distributed import (
         LOST_PEERS_EXIT,
         DistributedError,
@@ -367,7 +329,8 @@ def train(
         report_failure,
         world_from_env,
     )
-    from aerialvla.vla.training import train as run_training
+    from aerialvla.train import train as run_training
+    from aerialvla.vla.training import TrainOptions
 
     try:
         world = world_from_env(collective_timeout)
@@ -376,7 +339,7 @@ def train(
 
     launched = world.parallel or bool(os.environ.get("TORCHELASTIC_ERROR_FILE"))  # by torchrun's agent
 
-    def error(message: str, code: int = 2) -> None:
+    def error(message: str, code: int = 2) -> NoReturn:
         if not launched:
             fail(message)
         report_failure(world, message)  # a rank's line goes to the launcher, which prints one for the job
@@ -384,39 +347,11 @@ def train(
 
     if launched:
         die_with_parent()
-    if world.parallel and not run:
-        error("under torchrun, give --run: make train's recipe records, curates and flies in one process")
-    if model != "compact":
-        error(f"--model must be 'compact' (give --base DIR for a LoRA run), got {model!r}")
-    if epochs is not None and minutes is not None:
-        error("give --epochs or --minutes, not both")
-    if run and (rounds is not None or beta is not None):
-        error("--rounds and --beta choose make train's recipe; with --run, train on the runs given")
+    options = TrainOptions(runs=tuple(run or ()), out=out, model=model, base=base, config=config, epochs=epochs,
+                           minutes=minutes, batch_size=batch_size, seed=seed, resume=resume, force=force, rounds=rounds,
+                           beta=beta, workers=workers, progress=not quiet)
     try:
-        overrides = load_config_file(config) if config else {}
-        if base is not None:
-            overrides["base"] = str(base)
-        for key, value in (("epochs", epochs), ("minutes", minutes), ("seed", seed)):
-            if value is not None:
-                overrides[key] = value
-        if epochs is not None:
-            overrides["minutes"] = None
-        if batch_size is not None:
-            overrides["batch_size"] = batch_size
-            if "micro_batch_size" not in overrides:
-                micro = resolve({}, base=bool(overrides.get("base"))).micro_batch_size
-                overrides["micro_batch_size"] = micro if batch_size % micro == 0 else batch_size
-        overrides["workers"] = workers
-        cfg = resolve(overrides, base=bool(overrides.get("base")))
-        if run:
-            report = run_training(cfg, run, out, resume=resume, force=force, progress=not quiet,
-                                  log=lambda m: typer.echo(m, err=True), world=world)
-        else:
-            from aerialvla.vla.flywheel import Recipe
-
-            recipe = Recipe(**{k: v for k, v in (("rounds", rounds), ("beta", beta)) if v is not None})
-            report = _benchmark_recipe(cfg, recipe, out, resume=resume, force=force, workers=workers,
-                                       progress=not quiet)
+        report = run_training(options, world=world, log=_say)
     except DistributedError as e:  # only a parallel run has peers to lose
         error(str(e), LOST_PEERS_EXIT)
     except _run_errors() as e:  # without --run the benchmark training set is curated first

@@ -2,7 +2,9 @@
 the stages over the chosen executor, then the ledger, the manifest and the data card; and `make
 train`'s data, the benchmark's training set and DAgger rounds curated with the default config.
 
-Bad input raises the toolkit's named errors (the CLI prints them as one line)."""
+It stands beside the CLI, above the stages, the data card and the embedded world it joins (no
+stage imports a tool or the simulator). Bad input raises the toolkit's named errors (the CLI
+prints them as one line)."""
 
 from __future__ import annotations
 

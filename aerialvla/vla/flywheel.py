@@ -19,11 +19,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from aerialvla.paths import RUNS, TRAIN_OUT
 from aerialvla.vla.config import TrainConfig
 
 DAGGER_DATA = Path("data/dagger")
-RUNS = Path("runs")
-FINAL_OUT = RUNS / "train"
 RECIPE_FEATURES = RUNS / "features"  # one cache per run, shared by every round's training
 
 
@@ -40,7 +39,7 @@ def round_paths(r: int) -> tuple[Path, Path]:
     return DAGGER_DATA / f"round{r}", RUNS / f"dagger-round{r}"
 
 
-def training_out(r: int, recipe: Recipe, final: Path = FINAL_OUT) -> Path:
+def training_out(r: int, recipe: Recipe, final: Path = TRAIN_OUT) -> Path:
     return final if r == recipe.rounds else RUNS / f"train-round{r}"
 
 

@@ -48,7 +48,7 @@ from aerialvla import __version__
 from aerialvla.errors import AerialVLAError
 from aerialvla.vla.card import write_card
 from aerialvla.vla.checkpoint import save_checkpoint
-from aerialvla.vla.config import TrainConfig
+from aerialvla.vla.config import TrainConfig, load_config_file, resolve
 from aerialvla.vla.data import (
     ImageBatches,
     RowReader,
@@ -464,6 +464,49 @@ def _time_steps(trainer: Trainer) -> float:
             params[n].copy_(v)
     torch.set_rng_state(rng)
     return per_step
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """The `train` command's options: the runs to train on (none: make train's recipe), the
+    command line's overrides of the training config, the output folder."""
+
+    runs: tuple[Path, ...]
+    out: Path
+    model: str
+    base: Path | None
+    config: Path | None  # a TOML or JSON file of training config keys
+    epochs: float | None
+    minutes: float | None
+    batch_size: int | None
+    seed: int | None
+    resume: bool
+    force: bool
+    rounds: int | None  # make train's recipe only
+    beta: float | None  # make train's recipe only
+    workers: int
+    progress: bool
+
+
+def training_config(options: TrainOptions) -> TrainConfig:
+    """The config the options train with: the config file's keys, then the command line's. A
+    --batch-size the preset's micro-batch does not divide is one micro-batch (no accumulation),
+    unless the file sets micro_batch_size."""
+    overrides = load_config_file(options.config) if options.config else {}
+    if options.base is not None:
+        overrides["base"] = str(options.base)
+    for key, value in (("epochs", options.epochs), ("minutes", options.minutes), ("seed", options.seed)):
+        if value is not None:
+            overrides[key] = value
+    if options.epochs is not None:
+        overrides["minutes"] = None
+    if options.batch_size is not None:
+        overrides["batch_size"] = options.batch_size
+        if "micro_batch_size" not in overrides:
+            micro = resolve({}, base=bool(overrides.get("base"))).micro_batch_size
+            overrides["micro_batch_size"] = micro if options.batch_size % micro == 0 else options.batch_size
+    overrides["workers"] = options.workers
+    return resolve(overrides, base=bool(overrides.get("base")))
 
 
 def train(cfg: TrainConfig, runs: list[Path], out: Path, *, resume: bool = False, force: bool = False,

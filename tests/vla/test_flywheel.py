@@ -2,11 +2,12 @@
 
 from pathlib import Path
 
+from aerialvla.paths import TRAIN_OUT
 from aerialvla.vla.config import resolve
-from aerialvla.vla.flywheel import FINAL_OUT, Recipe, round_paths, run_recipe
+from aerialvla.vla.flywheel import Recipe, round_paths, run_recipe
 
 
-def _trace(recipe: Recipe, final: Path = FINAL_OUT) -> tuple[list, list, Path]:
+def _trace(recipe: Recipe, final: Path = TRAIN_OUT) -> tuple[list, list, Path]:
     flown, trained = [], []
     last = run_recipe(
         recipe, resolve({}), demos=Path("runs/demos"), source=Path("data/src"), final=final,
@@ -21,7 +22,7 @@ def test_round_zero_is_the_expert_alone_and_the_last_training_is_make_trains():
     flown, trained, last = _trace(Recipe(rounds=0, demo_weight=0.5))
     assert flown == [("expert", "data/dagger/round0", 0, 1.0, 0)]
     assert trained == [(["runs/demos", "runs/dagger-round0"], (0.5, 1.0), "runs/train")]
-    assert last == FINAL_OUT
+    assert last == TRAIN_OUT
 
 
 def test_each_round_is_flown_by_the_previous_rounds_checkpoint_and_trains_on_everything_so_far():
@@ -38,13 +39,12 @@ def test_each_round_is_flown_by_the_previous_rounds_checkpoint_and_trains_on_eve
 def test_a_round_folder_of_another_configuration_is_recorded_again_by_the_recipe(tmp_path, monkeypatch, capsys):
     """data/dagger/round<r> is make train's own cache: a round of another configuration there (an
     older expert, another recording) is deleted and recorded again, with a line saying so."""
+    import sys
     from types import SimpleNamespace
 
-    import aerialvla.cli as cli
     import aerialvla.curate as curate
     import aerialvla.eval.dagger as dagger
-    import aerialvla.vla.flywheel as flywheel
-    import aerialvla.vla.training as training
+    import aerialvla.train as train_command
 
     data = tmp_path / "round0"
     data.mkdir()
@@ -63,11 +63,12 @@ def test_a_round_folder_of_another_configuration_is_recorded_again_by_the_recipe
         return tmp_path / "out"
 
     monkeypatch.setattr(dagger, "collect", collect)
-    monkeypatch.setattr(flywheel, "run_recipe", recipe)
-    monkeypatch.setattr(training, "train", lambda *a, **k: "trained")
+    monkeypatch.setattr(train_command, "run_recipe", recipe)
+    monkeypatch.setattr(train_command, "run_training", lambda *a, **k: "trained")
     monkeypatch.setattr(curate, "benchmark_training_run", lambda **_: tmp_path / "demos")
-    assert cli._benchmark_recipe(resolve({}), Recipe(), tmp_path / "out", resume=True, force=False, workers=1,
-                                 progress=False) == "trained"
+    report = train_command.benchmark_recipe(resolve({}), Recipe(), tmp_path / "out", resume=True, force=False,
+                                            workers=1, progress=False, log=lambda m: print(m, file=sys.stderr))
+    assert report == "trained"
     assert seen == [True, False]  # the second try found the folder gone
     err = capsys.readouterr().err
     assert "holds another DAgger configuration" in err and "it is the toolkit's own cache, so it is recorded again" in err
