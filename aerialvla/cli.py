@@ -16,7 +16,7 @@ from typing import Annotated, Any, Optional
 import typer
 
 from aerialvla import __version__
-from aerialvla.errors import AerialVLAError
+from aerialvla.kernel.errors import AerialVLAError
 from pipeline.executors import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_RETRIES  # constants: Ray is imported only when used
 from stages import STAGE_ORDER  # names only: the stage modules are imported when a command runs
 
@@ -532,7 +532,7 @@ def train(
     with --resume and ends with the same weights as an uninterrupted one. Started by torchrun
     (`aerialvla-data torchrun ... train ...`), each process is one rank of a data-parallel run
     (docs/distributed-training.md)."""
-    from aerialvla.actions import AXES
+    from aerialvla.kernel.actions import AXES
     from aerialvla.vla.config import load_config_file, resolve
     from aerialvla.vla.distributed import (
         LOST_PEERS_EXIT,
@@ -736,10 +736,10 @@ def eval_command(
     OSR and SPL are computed as the benchmark's metric script does, which prints the same numbers on
     OUT/POLICY/results. Finished episodes are reused when nothing changed; an interrupted
     evaluation resumes. Exit 1 when an episode ended in error (simulator lost twice, policy raised)."""
-    from aerialvla.actions import preset as action_space
     from aerialvla.eval.client import client_package, parse_address
     from aerialvla.eval.registry import BASELINES, check_spec
     from aerialvla.eval.runner import evaluate
+    from aerialvla.kernel.actions import preset as action_space
 
     specs = list(policy) if policy else list(BASELINES) + (
         [str(DEFAULT_CHECKPOINT)] if DEFAULT_CHECKPOINT.is_dir() else [])

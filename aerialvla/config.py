@@ -15,10 +15,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from aerialvla.actions import PRESETS, preset
-from aerialvla.errors import ConfigError
-from aerialvla.geofilter import YAW_RATE_SOURCES
-from aerialvla.ranges import number_problem
+from aerialvla.kernel.actions import PRESETS, preset
+from aerialvla.kernel.errors import ConfigError
+from aerialvla.kernel.geofilter import YAW_RATE_SOURCES
+from aerialvla.kernel.ranges import number_problem
 from aerialvla.traveluav.layout import LOG_PERIOD_S, image_step_s
 
 DEFAULTS: dict[str, Any] = {

@@ -20,11 +20,11 @@ import numpy as np
 import polars as pl
 from matplotlib.figure import Figure
 
-from aerialvla.actions import AXES, N_BINS, preset
-from aerialvla.hf_features import card_features_yaml
 from aerialvla.config import check_dataset_name, config_image_step_s
-from aerialvla.geofilter import FilterParams
-from aerialvla.hints import HINTS
+from aerialvla.hf_features import card_features_yaml
+from aerialvla.kernel.actions import AXES, N_BINS, preset
+from aerialvla.kernel.geofilter import FilterParams
+from aerialvla.kernel.hints import HINTS
 from aerialvla.run_manifest import RunManifest, read_run_table
 from aerialvla.shard_row import COLUMNS, Column
 from aerialvla.shard_schema import arrow_schema

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from aerialvla.config import DEFAULTS, resolve
-from aerialvla.errors import ConfigError
+from aerialvla.kernel.errors import ConfigError
 
 DEFAULT_PRESET: str = DEFAULTS["preset"]
 SETTINGS = ("preset", "mosaic.size", "mosaic.mode", "mosaic.quality", "ingest.description_seed")

@@ -15,7 +15,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from aerialvla.errors import FrameIndexError, ShardFormatError
+from aerialvla.kernel.errors import FrameIndexError, ShardFormatError
 from aerialvla.mcap_io import LABELS_TOPIC, iter_mcap_labels, read_mcap_frame, read_mcap_summary
 from aerialvla.mcap_labels import LABEL_COLUMNS, labels_from_row
 from aerialvla.shard_schema import METADATA_KEY

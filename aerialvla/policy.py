@@ -1,10 +1,10 @@
 """The policy interface: what the closed loop flies and what training supplies.
 
 A policy sees, at each step, exactly what a curated training row holds: the mosaic JPEG (built
-with `aerialvla.mosaic.mosaic_jpeg`, the curation's own function) and the prompt (built with
-`aerialvla.hints.hint_at` and `aerialvla.prompt.build_prompt`, the curation's hint rule and
+with `aerialvla.kernel.mosaic.mosaic_jpeg`, the curation's own function) and the prompt (built with
+`aerialvla.kernel.hints.hint_at` and `aerialvla.kernel.prompt.build_prompt`, the curation's hint rule and
 prompt). It answers with action text, "NN NN NN" or "00 49 49 LAND", which the loop parses with
-`aerialvla.actions.parse_action_text`, the same codec the labels were written with.
+`aerialvla.kernel.actions.parse_action_text`, the same codec the labels were written with.
 
 Privileged baselines (the expert) also get the pose, the target and the episode's scene; the loop
 fills those fields only for a policy whose `privileged` is True, so a learned policy cannot lean
@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from aerialvla.errors import AerialVLAError
+from aerialvla.kernel.errors import AerialVLAError
 from aerialvla.traveluav.layout import SceneObjectSpec
 
 if TYPE_CHECKING:
@@ -72,7 +72,7 @@ class Observation:
 
     def image_rgb(self) -> np.ndarray:
         """The mosaic decoded to H x W x 3 RGB uint8 (as the training loader decodes a shard row)."""
-        from aerialvla.mosaic import decode_jpeg_rgb
+        from aerialvla.kernel.mosaic import decode_jpeg_rgb
 
         return decode_jpeg_rgb(self.image_jpeg)
 

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from aerialvla import __version__
-from aerialvla.errors import ManifestError, RunTableError
+from aerialvla.kernel.errors import ManifestError, RunTableError
 from pipeline.run import MANIFEST_FILE  # the engine's name (re-exported: readers import it from here)
 
 if TYPE_CHECKING:

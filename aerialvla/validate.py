@@ -13,7 +13,7 @@ from pathlib import Path
 import polars as pl
 import pyarrow.parquet as pq
 
-from aerialvla.errors import ManifestError, RunTableError, ShardFormatError
+from aerialvla.kernel.errors import ManifestError, RunTableError, ShardFormatError
 from aerialvla.run_manifest import RunManifest, ShardRecord, read_run_table, run_file
 from aerialvla.shard_schema import SHARD_SCHEMA
 from pipeline.hashing import sha256_file

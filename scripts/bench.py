@@ -150,7 +150,7 @@ def realistic(dest: Path, n_trajectories: int, pool: int = 60) -> Path:
     from a pool of distinct ~55 KB PNGs, tiny PNGs for the other views and the depth maps (no frame
     is a filter candidate, so the filter reads none), five log records per frame, flying north at
     2 m/s towards a target straight ahead."""
-    from aerialvla.geometry import quat_from_euler
+    from aerialvla.kernel.geometry import quat_from_euler
     from aerialvla.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_PERIOD_S, depth_dir
     from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
 

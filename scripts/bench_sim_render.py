@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from aerialvla.geometry import quat_from_euler
+from aerialvla.kernel.geometry import quat_from_euler
 from aerialvla.sim.cameras import load_camera_table
 from aerialvla.sim.maps import DEFAULT_MAPS, build_world
 from aerialvla.sim.render import DEPTH_PERSPECTIVE, SCENE, render

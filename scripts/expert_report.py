@@ -5,7 +5,7 @@
 `--episodes` is per map (default 10 on the three default maps: 30 episodes). The recording is
 made with `simulate` (full episode profile: starts 60-300 m from the target), then every written
 trajectory is read back from disk and judged with the curation's own functions
-(`aerialvla.hints.bearing_deg`, `aerialvla.geofilter.decide` with the paper's thresholds; yaw rate
+(`aerialvla.kernel.hints.bearing_deg`, `aerialvla.kernel.geofilter.decide` with the paper's thresholds; yaw rate
 from the logged IMU, as the ingest stage takes it). Prints the landing error and path length
 distributions, the success rate over all attempts, and the share of image frames that are
 geometry-filter candidates, drops and kept evasions, per map style.
@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from aerialvla.geofilter import FilterParams, decide
-from aerialvla.hints import bearing_deg
+from aerialvla.kernel.geofilter import FilterParams, decide
+from aerialvla.kernel.hints import bearing_deg
 from aerialvla.sim.maps import DEFAULT_MAPS, style_of
 from aerialvla.sim.simulate import EpisodeProfile, simulate
 from aerialvla.traveluav.layout import CAMERAS, LOG_DIR, depth_dir

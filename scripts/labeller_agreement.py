@@ -29,10 +29,10 @@ import pyarrow.parquet as pq
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from aerialvla.actions import AXES, N_BINS, preset, quantize, zero_bins  # noqa: E402
 from aerialvla.eval.episodes import select_episodes  # noqa: E402
 from aerialvla.eval.expert import ExpertPolicy  # noqa: E402
 from aerialvla.eval.loop import LoopSettings, policy_episode  # noqa: E402
+from aerialvla.kernel.actions import AXES, N_BINS, preset, quantize, zero_bins  # noqa: E402
 from aerialvla.sim.planner import NoPathError  # noqa: E402
 from aerialvla.traveluav.layout import IMAGE_EVERY  # noqa: E402
 

@@ -12,7 +12,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import polars as pl
 
-from aerialvla.actions import AXES, N_BINS, action_text, body_offsets, preset, quantize
+from aerialvla.kernel.actions import AXES, N_BINS, action_text, body_offsets, preset, quantize
 from pipeline.stage import KEPT, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, by_frame, kept_frames, part
 

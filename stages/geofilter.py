@@ -10,8 +10,8 @@ from typing import Any, NamedTuple
 
 import polars as pl
 
-from aerialvla.errors import FrameInputError
-from aerialvla.geofilter import FilterParams, decide
+from aerialvla.kernel.errors import FrameInputError
+from aerialvla.kernel.geofilter import FilterParams, decide
 from aerialvla.traveluav.reader import read_depth_counts, scan_depth_folder
 from pipeline.parts import STAGE_MANIFEST
 from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Task, TaskResult

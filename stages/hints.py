@@ -8,8 +8,8 @@ from typing import Any, NamedTuple
 import numpy as np
 import polars as pl
 
-from aerialvla.hints import hint_at
-from aerialvla.prompt import build_prompt
+from aerialvla.kernel.hints import hint_at
+from aerialvla.kernel.prompt import build_prompt
 from pipeline.stage import KEPT, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, by_frame, frame_seed, kept_frames, part
 

@@ -22,15 +22,14 @@ from typing import Any
 
 import polars as pl
 
-from aerialvla.actions import is_terminal, step_yaw_rate
-from aerialvla.errors import LayoutError
-from aerialvla.geometry import quat_norm, yaw_of
-from aerialvla.trajectory import choose_description, difficulty as difficulty_of, instantaneous_yaw_rates, path_length, snap_target
+from aerialvla.kernel.actions import is_terminal, step_yaw_rate
+from aerialvla.kernel.errors import LayoutError
+from aerialvla.kernel.geometry import quat_norm, yaw_of
+from aerialvla.kernel.trajectory import SpawnArea, choose_description, difficulty as difficulty_of, instantaneous_yaw_rates, path_length, snap_target
 from aerialvla.traveluav.layout import CAMERAS, EXPERT_LABELS_FILE, IMAGE_EVERY, LOG_DIR, ExpertLabel, image_step_s
 from aerialvla.traveluav.png import read_png_header
 from aerialvla.traveluav.reader import (
     LogTick,
-    SpawnArea,
     TickFile,
     is_inside,
     leaves_root,

@@ -7,8 +7,8 @@ from typing import Any
 
 import polars as pl
 
-from aerialvla.errors import LayoutError
-from aerialvla.mosaic import mosaic_jpeg
+from aerialvla.kernel.errors import LayoutError
+from aerialvla.kernel.mosaic import mosaic_jpeg
 from aerialvla.traveluav.png import decode_png
 from pipeline.stage import KEPT, QUARANTINED, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, part

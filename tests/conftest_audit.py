@@ -24,7 +24,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from aerialvla.config import resolve
-from aerialvla.traveluav.depth import encode_depth_uint8
+from aerialvla.kernel.depth import encode_depth_uint8
 from pipeline.hashing import task_id
 from pipeline.parts import part_path
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from aerialvla.geometry import quat_from_euler
+from aerialvla.kernel.geometry import quat_from_euler
 from aerialvla.run_manifest import header
 from aerialvla.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_PERIOD_S
 from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from aerialvla.actions import (LAND, PRESETS, action_text, body_offsets, dequantize, is_near_zero, is_terminal,
+from aerialvla.kernel.actions import (LAND, PRESETS, action_text, body_offsets, dequantize, is_near_zero, is_terminal,
                                parse_action_text, quantize, step_yaw_rate, zero_bins)
 
 

@@ -4,7 +4,7 @@ import math
 import pytest
 
 from aerialvla.config import load_config_file, resolve, yaw_rate_eps
-from aerialvla.errors import ConfigError
+from aerialvla.kernel.errors import ConfigError
 
 
 def test_defaults_follow_the_paper() -> None:

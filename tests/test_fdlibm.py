@@ -4,7 +4,7 @@ import struct
 
 import pytest
 
-from aerialvla import fdlibm
+from aerialvla.kernel import fdlibm
 
 
 def ulps(a: float, b: float) -> int:

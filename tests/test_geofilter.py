@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from aerialvla.errors import ConfigError
-from aerialvla.geofilter import LATERAL_CLEAR, FilterParams, decide, min_depth_m, not_candidate_because, region_slice
+from aerialvla.kernel.errors import ConfigError
+from aerialvla.kernel.geofilter import LATERAL_CLEAR, FilterParams, decide, min_depth_m, not_candidate_because, region_slice
 
 P = FilterParams(yaw_rate_eps_rad_s=0.1)
 

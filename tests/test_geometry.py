@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from aerialvla.geometry import (body_to_world, euler_of, world_to_heading, quat_from_euler, quat_multiply,
+from aerialvla.kernel.geometry import (body_to_world, euler_of, world_to_heading, quat_from_euler, quat_multiply,
                                 quat_normalize, quat_to_matrix, world_to_body, wrap_angle)
 
 

@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from aerialvla.geometry import quat_from_euler
-from aerialvla.hints import bearing_deg, hint_for_bearing, noisy_bearing
-from aerialvla.prompt import build_prompt, instruction
+from aerialvla.kernel.geometry import quat_from_euler
+from aerialvla.kernel.hints import bearing_deg, hint_for_bearing, noisy_bearing
+from aerialvla.kernel.prompt import build_prompt, instruction
 
 
 @pytest.mark.parametrize(

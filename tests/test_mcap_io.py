@@ -6,7 +6,7 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from shard_rows import SHARD_METADATA, jpeg, make_rows
 
-from aerialvla.errors import FrameIndexError, ShardFormatError
+from aerialvla.kernel.errors import FrameIndexError, ShardFormatError
 from aerialvla.mcap_io import McapShardWriter, iter_mcap_labels, read_mcap_frame, read_mcap_summary
 from aerialvla.mcap_labels import LABELS_JSON_SCHEMA, labels_from_row
 

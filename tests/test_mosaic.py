@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from aerialvla.errors import ConfigError
-from aerialvla.mosaic import compose, decode_jpeg_rgb, encode_jpeg, mosaic_jpeg
+from aerialvla.kernel.errors import ConfigError
+from aerialvla.kernel.mosaic import compose, decode_jpeg_rgb, encode_jpeg, mosaic_jpeg
 
 
 def _solid(color: tuple[int, int, int], size: int = 256) -> np.ndarray:

@@ -1,8 +1,8 @@
 import pytest
 
 from aerialvla.eval.registry import load_policy
+from aerialvla.kernel.mosaic import mosaic_jpeg
 from aerialvla.policy import CheckpointError, Observation, PolicySpecError
-from aerialvla.mosaic import mosaic_jpeg
 import numpy as np
 
 from pipeline.hashing import source_closure

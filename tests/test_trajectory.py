@@ -1,7 +1,6 @@
 import pytest
 
-from aerialvla.trajectory import EASY_MAX_PATH_M, choose_description, difficulty, path_length, snap_target, spawn_entry
-from aerialvla.traveluav.reader import SpawnArea
+from aerialvla.kernel.trajectory import EASY_MAX_PATH_M, SpawnArea, choose_description, difficulty, path_length, snap_target, spawn_entry
 
 
 def test_path_length_sums_3d_steps():

@@ -3,10 +3,10 @@ import json
 import numpy as np
 import pytest
 
-from aerialvla.errors import LayoutError
+from aerialvla.kernel.depth import decode_depth_m, encode_depth_uint8
+from aerialvla.kernel.errors import LayoutError
 from aerialvla.policy import SceneObjectSpec
 from aerialvla.traveluav.benchmark_results import write_merged_data
-from aerialvla.traveluav.depth import decode_depth_m, encode_depth_uint8
 from aerialvla.traveluav.layout import SCENE_FILE
 from aerialvla.traveluav.png import decode_png, read_png_header
 from aerialvla.traveluav.reader import (

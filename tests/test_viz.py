@@ -10,7 +10,7 @@ import polars as pl
 import pytest
 from rerun.chunk import RrdReader
 
-from aerialvla.errors import LayoutError
+from aerialvla.kernel.errors import LayoutError
 from aerialvla.viz import reason_text, write_recording
 from conftest_audit import EXPLANATIONS, TRAJ_A, TRAJ_B, make_run
 

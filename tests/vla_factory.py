@@ -99,7 +99,7 @@ def write_tiny_base(folder: Path) -> Path:
     import torch
     from transformers import CLIPVisionConfig, LlamaConfig, LlavaConfig, LlavaForConditionalGeneration
 
-    from aerialvla.prompt import build_prompt
+    from aerialvla.kernel.prompt import build_prompt
     from aerialvla.vla.tokenizer import build_tokenizer
 
     tok = build_tokenizer([build_prompt("to your left", "the left target box"), build_prompt("forward-right", "anything")])

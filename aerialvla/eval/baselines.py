@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from aerialvla.actions import LAND, action_text, preset as action_space, quantize
+from aerialvla.kernel.actions import LAND, action_text, preset as action_space, quantize
 from aerialvla.policy import Episode, Observation, Policy, PolicySpecError
 
 # The paper's corpus: 420k image frames from 7,922 trajectories, one LAND frame each (paper preset).

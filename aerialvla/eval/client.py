@@ -22,8 +22,8 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
-from aerialvla.errors import ConfigError, SimulatorError, SimulatorLost, SimulatorUnreachable
-from aerialvla.geometry import yaw_of
+from aerialvla.kernel.errors import ConfigError, SimulatorError, SimulatorLost, SimulatorUnreachable
+from aerialvla.kernel.geometry import yaw_of
 from aerialvla.traveluav.layout import SceneObjectSpec
 from aerialvla.traveluav.recording import make_log_record
 

@@ -1,7 +1,7 @@
 """Executing one decoded action (dx, dz, dpsi) through the AirSim client: the two control modes.
 
 The action is in the heading frame of the pose the policy saw (dx forward, dz down, dpsi yaw
-change), the frame the labels were computed in (`aerialvla.actions.body_offsets`).
+change), the frame the labels were computed in (`aerialvla.kernel.actions.body_offsets`).
 
 - `paper` (default, the paper's): the offset as one velocity command at SPEED_M_S along
   (dx, dz), duration = distance / speed, with free yaw (MaxDegreeOfFreedom, the heading turning to
@@ -22,7 +22,7 @@ import math
 from collections.abc import Callable
 
 from aerialvla.eval.client import AirSimLink, Sample
-from aerialvla.geometry import wrap_angle, yaw_of
+from aerialvla.kernel.geometry import wrap_angle, yaw_of
 
 CONTROL_MODES = ("paper", "release")
 SPEED_M_S = 1.0

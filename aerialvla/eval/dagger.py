@@ -34,8 +34,6 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from aerialvla.actions import dequantize, is_near_zero, parse_action_text, preset as action_space, quantize
-from aerialvla.errors import ConfigError, SimulatorError
 from aerialvla.eval import client as sim_client
 from aerialvla.eval.control import SAMPLES_PER_STEP, execute
 from aerialvla.eval.episodes import EpisodeSource, select_episodes
@@ -43,10 +41,12 @@ from aerialvla.eval.expert import ExpertPolicy
 from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, LoopSettings, policy_episode
 from aerialvla.eval.registry import check_decode, check_spec, load_policy
 from aerialvla.eval.servers import EmbeddedServer
-from aerialvla.hints import hint_at
-from aerialvla.mosaic import mosaic_jpeg
+from aerialvla.kernel.actions import dequantize, is_near_zero, parse_action_text, preset as action_space, quantize
+from aerialvla.kernel.errors import ConfigError, SimulatorError
+from aerialvla.kernel.hints import hint_at
+from aerialvla.kernel.mosaic import mosaic_jpeg
+from aerialvla.kernel.prompt import build_prompt
 from aerialvla.policy import Observation, Policy
-from aerialvla.prompt import build_prompt
 from aerialvla.traveluav.layout import EXPERT_LABELS_FILE, IMAGE_EVERY, ExpertLabel
 from aerialvla.traveluav.png import decode_png
 from aerialvla.traveluav.reader import read_expert_labels, read_json
@@ -279,7 +279,7 @@ def write_dagger_trajectory(out_root: Path, source: EpisodeSource, uuid: str, fl
             writer.write_depth(folder, step.tick, views[DEPTH_PERSPECTIVE])
     target = source.target
     first, last = flight.samples[0], flight.samples[max(flight.samples)]
-    from aerialvla.geometry import yaw_of
+    from aerialvla.kernel.geometry import yaw_of
 
     writer.write_mark(target.name, target.position, (0.0, 0.0, yaw_of(target.orientation)),
                       start={"position": list(first.position), "orientation": list(first.orientation)},

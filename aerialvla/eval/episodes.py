@@ -20,13 +20,12 @@ from collections.abc import Collection, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from aerialvla.errors import LayoutError
-from aerialvla.geometry import quat_from_euler
+from aerialvla.kernel.errors import LayoutError
+from aerialvla.kernel.geometry import quat_from_euler
+from aerialvla.kernel.trajectory import SpawnArea, choose_description, difficulty, path_length, spawn_entry
 from aerialvla.sim.catalogue import asset_name
-from aerialvla.trajectory import choose_description, difficulty, path_length, spawn_entry
 from aerialvla.traveluav.layout import IMAGE_EVERY, MARK_FILE, SCENE_FILE, SceneObjectSpec
 from aerialvla.traveluav.reader import (
-    SpawnArea,
     TrajectoryRef,
     discover_trajectories,
     read_descriptions,

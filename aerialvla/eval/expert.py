@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from aerialvla.actions import LAND, action_text, preset as action_space, quantize
-from aerialvla.geometry import world_to_heading, wrap_angle, yaw_of
+from aerialvla.kernel.actions import LAND, action_text, preset as action_space, quantize
+from aerialvla.kernel.geometry import world_to_heading, wrap_angle, yaw_of
 from aerialvla.policy import Episode, Observation, Policy, PolicySpecError
 from aerialvla.sim.catalogue import object_from_asset
 from aerialvla.sim.expert import CLEARANCE_M, CLIMB_STEP_M, COLUMN_CLEARANCE_M, GRID_RES_M

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from aerialvla.trajectory import path_length
+from aerialvla.kernel.trajectory import path_length
 
 SPL_MARGIN_M = 20.0
 _EPS = 1e-8  # the script's guard in SR and OSR

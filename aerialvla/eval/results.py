@@ -26,10 +26,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from aerialvla.errors import EvalOutputError
 from aerialvla.eval.episodes import EpisodeSource
-from aerialvla.hints import hint_at
-from aerialvla.prompt import ACTION_PREFIX, build_prompt
+from aerialvla.kernel.errors import EvalOutputError
+from aerialvla.kernel.hints import hint_at
+from aerialvla.kernel.prompt import ACTION_PREFIX, build_prompt
 from aerialvla.traveluav.benchmark_results import EvalEpisodeWriter, write_merged_data
 from aerialvla.traveluav.reader import LogTick
 from pipeline.atomic import write_json_atomic

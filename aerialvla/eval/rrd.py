@@ -15,9 +15,9 @@ from pathlib import Path
 
 import rerun as rr
 
-from aerialvla.actions import action_text
 from aerialvla.eval.episodes import EpisodeSource
 from aerialvla.eval.loop import Flight
+from aerialvla.kernel.actions import action_text
 from pipeline.atomic import write_atomic
 
 APP_ID = "aerialvla-eval"

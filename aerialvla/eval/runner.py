@@ -27,8 +27,6 @@ from typing import Any
 import polars as pl
 from tqdm import tqdm
 
-from aerialvla.actions import preset as action_space
-from aerialvla.errors import ConfigError, PolicyFailure, SimulatorError
 from aerialvla.eval import client as sim_client
 from aerialvla.eval.episodes import SPLIT_LABELS, EpisodeSource, land_rate, select_episodes, with_description_seed
 from aerialvla.eval.loop import Flight, LoopSettings, fly, loop_settings
@@ -37,8 +35,10 @@ from aerialvla.eval.registry import BASELINES, check_decode, load_policy
 from aerialvla.eval.results import PolicyOutput, folder_name
 from aerialvla.eval.servers import EmbeddedServer
 from aerialvla.inputs import DEFAULT_PRESET, InputSettings
+from aerialvla.kernel.actions import preset as action_space
+from aerialvla.kernel.errors import ConfigError, PolicyFailure, SimulatorError
+from aerialvla.kernel.trajectory import path_length
 from aerialvla.policy import Policy, PolicySpecError
-from aerialvla.trajectory import path_length
 from pipeline.atomic import write_json_atomic, write_parquet_atomic
 from pipeline.hashing import source_fingerprint, stable_hash
 

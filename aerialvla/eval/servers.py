@@ -15,7 +15,7 @@ import sys
 import threading
 from dataclasses import dataclass
 
-from aerialvla.errors import SimulatorUnreachable
+from aerialvla.kernel.errors import SimulatorUnreachable
 
 START_TIMEOUT_S = 60.0
 

@@ -12,7 +12,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from aerialvla.config import config_image_step_s
-from aerialvla.errors import ExportError, ManifestError, ShardFormatError
+from aerialvla.kernel.errors import ExportError, ManifestError, ShardFormatError
 from aerialvla.run_manifest import RunManifest, run_file
 from aerialvla.traveluav.splits import SPLIT_FILES
 

@@ -16,10 +16,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from aerialvla import fdlibm
-from aerialvla.errors import SettingsError
-from aerialvla.geometry import quat_from_euler, quat_to_matrix
-from aerialvla.ranges import number_problem
+from aerialvla.kernel import fdlibm
+from aerialvla.kernel.errors import SettingsError
+from aerialvla.kernel.geometry import quat_from_euler, quat_to_matrix
+from aerialvla.kernel.ranges import number_problem
 
 CAMERA_FOLDERS = {
     "FrontCamera": "frontcamera",

@@ -20,8 +20,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from aerialvla import fdlibm
-from aerialvla.geometry import wrap_angle
+from aerialvla.kernel import fdlibm
+from aerialvla.kernel.geometry import wrap_angle
 from aerialvla.sim.world import OBJECT_SEG_IDS, Box, Cylinder, Primitive, SceneObject, Sphere, World
 
 Color = tuple[int, int, int]

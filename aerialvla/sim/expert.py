@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from aerialvla import fdlibm
-from aerialvla.geometry import vec_dot, vec_norm, wrap_angle
+from aerialvla.kernel import fdlibm
+from aerialvla.kernel.geometry import vec_dot, vec_norm, wrap_angle
 from aerialvla.sim.planner import NoPathError, plan_path
 from aerialvla.sim.vehicle import MAX_DEGREE_OF_FREEDOM, TICK_NS, Multirotor, VehicleState
 from aerialvla.sim.world import World

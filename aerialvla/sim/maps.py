@@ -24,8 +24,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from aerialvla import fdlibm
-from aerialvla.errors import AerialVLAError
+from aerialvla.kernel import fdlibm
+from aerialvla.kernel.errors import AerialVLAError
 from aerialvla.sim.catalogue import place_targets
 from aerialvla.sim.world import PATTERN_WINDOWS, Box, Cylinder, Ground, Primitive, Sphere, World
 

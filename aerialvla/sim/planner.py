@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from aerialvla.geometry import vec_norm
+from aerialvla.kernel.geometry import vec_norm
 from aerialvla.sim.world import World
 
 # How far around the start-goal bounding box the first A* window reaches; the full map is the fallback.

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from aerialvla.geometry import quat_from_euler, vec_norm
+from aerialvla.kernel.geometry import quat_from_euler, vec_norm
 from aerialvla.sim.cameras import CAMERA_FOLDERS, load_camera_table
 from aerialvla.sim.catalogue import asset_name, distractors_of
 from aerialvla.sim.expert import Expert, Flight, Pilot
@@ -141,7 +141,7 @@ def write_trajectory(world: World, spec: EpisodeSpec, flight: Flight, out_root: 
             writer.write_depth(folder, sample.tick, views[DEPTH_PERSPECTIVE])
     first, last = flight.ticks[0].state, flight.ticks[-1].state
     target = spec.target
-    # rotation: (roll, pitch, yaw) in radians, our Euler convention (see aerialvla.geometry).
+    # rotation: (roll, pitch, yaw) in radians, our Euler convention (see aerialvla.kernel.geometry).
     writer.write_mark(
         target.name, target.position, (0.0, 0.0, target.yaw),
         start={"position": first.position.tolist(), "orientation": first.orientation.tolist()},

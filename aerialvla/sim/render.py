@@ -28,7 +28,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from aerialvla.geometry import quat_multiply, quat_to_matrix, rotate_rows, vec_norm
+from aerialvla.kernel.geometry import quat_multiply, quat_to_matrix, rotate_rows, vec_norm
 from aerialvla.sim.cameras import CameraSpec
 from aerialvla.sim.world import (
     HIT_KERNELS,

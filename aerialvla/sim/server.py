@@ -36,14 +36,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from aerialvla.geometry import quat_from_euler, quat_normalize, yaw_of
+from aerialvla.kernel.depth import encode_depth_uint8
+from aerialvla.kernel.geometry import quat_from_euler, quat_normalize, yaw_of
 from aerialvla.sim.cameras import CameraSpec, camera_table_from_settings, read_settings
 from aerialvla.sim.catalogue import object_from_asset
 from aerialvla.sim.render import DEPTH_PERSPECTIVE, DEPTH_PLANAR, SUPPORTED_IMAGE_TYPES, camera_pose, render
 from aerialvla.sim.rpc import RpcError, RpcServer
 from aerialvla.sim.vehicle import MAX_SPEED, CollisionInfo, Multirotor
 from aerialvla.sim.world import World
-from aerialvla.traveluav.depth import encode_depth_uint8
 
 DEFAULT_PORT = 41451
 SERVER_VERSION = 4  # cosysairsim's getMinRequiredServerVersion() is 4 (AirSim 1.8.1's is 1)

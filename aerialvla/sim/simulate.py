@@ -39,8 +39,8 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from aerialvla import fdlibm
-from aerialvla.errors import AerialVLAError
+from aerialvla.kernel import fdlibm
+from aerialvla.kernel.errors import AerialVLAError
 
 from aerialvla.sim.catalogue import CATALOGUE, place_targets
 from aerialvla.sim.expert import (

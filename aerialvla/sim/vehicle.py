@@ -1,6 +1,6 @@
 """Kinematic multirotor on simulated time: what the embedded simulator flies.
 
-Frames follow `aerialvla.geometry` (NED world, x-forward/y-right/z-down body, (x, y, z, w) quaternions).
+Frames follow `aerialvla.kernel.geometry` (NED world, x-forward/y-right/z-down body, (x, y, z, w) quaternions).
 `position` is the vehicle's ground-contact reference point, so a vehicle resting on open ground has
 z = 0 as a landed AirSim drone does; the collision body is a sphere of `radius` whose bottom sits
 `CONTACT_GAP` above that point (a resting vehicle therefore does not touch its support surface).
@@ -27,8 +27,8 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from aerialvla import fdlibm
-from aerialvla.geometry import (
+from aerialvla.kernel import fdlibm
+from aerialvla.kernel.geometry import (
     body_to_world,
     euler_of,
     quat_from_euler,

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from aerialvla.geometry import quat_from_euler
+from aerialvla.kernel.geometry import quat_from_euler
 
 Color = tuple[int, int, int]
 Vec3 = tuple[float, float, float]

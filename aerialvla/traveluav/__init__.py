@@ -6,7 +6,6 @@ writers:
 - `reader`: reading a source folder (the curation, the evaluation's episode sets, DAgger)
 - `splits`: the split files and the split each trajectory belongs to
 - `png`: PNG header parsing and decoding
-- `depth`: the uint8 depth codec
 - `recording`: writing recordings and their split files (the simulator, DAgger)
 - `benchmark_results`: writing the closed-loop evaluation's output in the benchmark's layout
 

@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from aerialvla.errors import LayoutError
+from aerialvla.kernel.errors import LayoutError
 from aerialvla.traveluav.layout import CAMERAS, DEPTH_SUFFIX, DESCRIPTION_FILE, LOG_DIR, MERGED_FILE
 from aerialvla.traveluav.reader import LogTick
 from aerialvla.traveluav.writing import json_bytes, write_file

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pyspng
 
-from aerialvla.errors import LayoutError
+from aerialvla.kernel.errors import LayoutError
 
 # PNG header: 8-byte signature, then the IHDR chunk (length, "IHDR", width, height, bit depth, colour type).
 _PNG_SIG = b"\x89PNG\r\n\x1a\n"

@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 import orjson
 
-from aerialvla.errors import FrameInputError, LayoutError
+from aerialvla.kernel.errors import FrameInputError, LayoutError
+from aerialvla.kernel.trajectory import SpawnArea
 from aerialvla.traveluav.layout import (
     CAMERAS,
     DESCRIPTION_FILE,
@@ -316,18 +317,6 @@ def read_expert_labels(folder: Path) -> tuple[dict[str, Any], dict[int, ExpertLa
             raise LayoutError(f"{EXPERT_LABELS_FILE} labels tick {f['tick']} twice")
         labels[f["tick"]] = ExpertLabel(f["tick"], tuple(float(v) for v in f["action"]), f["land"], f["actor"])  # type: ignore[arg-type]
     return provenance, labels
-
-
-@dataclass(frozen=True)
-class SpawnArea:
-    """One 18-field entry of `map_spawnarea_info.json` (box min xyz, box max xyz, euler, object
-    xyz [9:12], quaternion w x y z [12:16], asset name [16], scale [17])."""
-
-    key: tuple[float, float, float]  # where the benchmark measures the distance from mark.json's target
-    position: tuple[float, float, float]
-    orientation: tuple[float, float, float, float]  # (x, y, z, w)
-    asset: str
-    scale: float
 
 
 def read_spawn_objects(path: Path) -> dict[str, list[SpawnArea]]:

@@ -13,8 +13,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from aerialvla.errors import LayoutError
-from aerialvla.traveluav.depth import encode_depth_uint8
+from aerialvla.kernel.depth import encode_depth_uint8
+from aerialvla.kernel.errors import LayoutError
 from aerialvla.traveluav.layout import (
     CAMERAS,
     DESCRIPTION_FILE,
@@ -76,7 +76,7 @@ def make_log_record(
     state["timestamp"] = ts
     sensors: dict[str, Any] = {"state": state}
     if imu_angular_velocity is not None:
-        from aerialvla.geometry import quat_to_matrix
+        from aerialvla.kernel.geometry import quat_to_matrix
 
         sensors["imu"] = {
             "time_stamp": ts,

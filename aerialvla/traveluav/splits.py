@@ -6,7 +6,7 @@ import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from aerialvla.errors import LayoutError
+from aerialvla.kernel.errors import LayoutError
 from aerialvla.traveluav.reader import read_json
 
 # split name -> file name; the last two are this toolkit's refinements of the benchmark's mixed

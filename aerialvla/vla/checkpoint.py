@@ -26,8 +26,8 @@ from typing import Any
 
 import torch
 
-from aerialvla.errors import ConfigError
 from aerialvla.inputs import InputSettings
+from aerialvla.kernel.errors import ConfigError
 from aerialvla.policy import CheckpointError, Observation, Policy
 from pipeline.atomic import publish_folder, write_json_atomic
 

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from aerialvla.errors import ConfigError
-from aerialvla.ranges import number_problem
+from aerialvla.kernel.errors import ConfigError
+from aerialvla.kernel.ranges import number_problem
 from aerialvla.vla.decoding import DECODE_RULES, DEFAULT_DECODE
 from pipeline.hashing import stable_hash
 

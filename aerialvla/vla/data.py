@@ -38,10 +38,10 @@ import polars as pl
 import pyarrow.parquet as pq
 import torch
 
-from aerialvla.actions import action_text, parse_action_text
-from aerialvla.errors import AerialVLAError
 from aerialvla.inputs import SETTINGS, InputSettings
-from aerialvla.mosaic import decode_jpeg_rgb
+from aerialvla.kernel.actions import action_text, parse_action_text
+from aerialvla.kernel.errors import AerialVLAError
+from aerialvla.kernel.mosaic import decode_jpeg_rgb
 from aerialvla.run_manifest import MANIFEST_FILE, RunManifest, run_file
 from aerialvla.shard_row import COLUMNS, Column
 from aerialvla.shard_schema import METADATA_KEY

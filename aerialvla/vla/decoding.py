@@ -1,5 +1,5 @@
 """Constrained decoding of action text ("NN NN NN" or "NN NN NN LAND", each number 00..98), so
-every output parses with `aerialvla.actions.parse_action_text`. Three rules (`DECODE_RULES`):
+every output parses with `aerialvla.kernel.actions.parse_action_text`. Three rules (`DECODE_RULES`):
 
 - greedy: token by token, only the tokens that keep the output a prefix of a valid action text
   and from which such a text can still be finished. The grammar works on the text tokens spell,
@@ -25,7 +25,7 @@ import torch
 from numpy.typing import ArrayLike
 from transformers import PreTrainedTokenizerBase
 
-from aerialvla.actions import LAND_TEXT, N_BINS, action_text
+from aerialvla.kernel.actions import LAND_TEXT, N_BINS, action_text
 
 DECODE_RULES = ("greedy", "mode", "median", "mean")
 BIN_RULES = ("mode", "median", "mean")  # the rules that choose from each axis's exact bin distribution

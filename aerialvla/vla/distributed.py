@@ -36,7 +36,7 @@ import orjson
 import torch
 import torch.distributed as dist
 
-from aerialvla.errors import AerialVLAError
+from aerialvla.kernel.errors import AerialVLAError
 from pipeline.atomic import write_bytes_atomic
 
 DEFAULT_TIMEOUT_S = 1800.0  # torch's own default for gloo; long enough for rank 0's feature extraction

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from aerialvla.errors import AerialVLAError
+from aerialvla.kernel.errors import AerialVLAError
 from aerialvla.vla.data import (
     ImageBatches,
     ImagePreprocessor,

@@ -27,7 +27,7 @@ import socket
 from collections.abc import Mapping, Sequence
 from typing import Any, NoReturn
 
-from aerialvla.errors import AerialVLAError
+from aerialvla.kernel.errors import AerialVLAError
 from aerialvla.vla.distributed import LOST_PEERS_EXIT
 
 COMMAND = "train"  # the one command a launch runs

@@ -33,8 +33,8 @@ from transformers import (
 )
 from transformers.modeling_outputs import BaseModelOutputWithPooling
 
-from aerialvla.errors import AerialVLAError
-from aerialvla.prompt import IMAGE_TOKEN
+from aerialvla.kernel.errors import AerialVLAError
+from aerialvla.kernel.prompt import IMAGE_TOKEN
 from aerialvla.vla.config import IMAGE_SIZE, TrainConfig
 from aerialvla.vla.data import ImagePreprocessor
 from aerialvla.vla.tower import IMAGE_MEAN, IMAGE_STD, EfficientNetLiteTowerConfig

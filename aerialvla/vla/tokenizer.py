@@ -23,9 +23,9 @@ import numpy as np
 from tokenizers import Regex, Tokenizer, decoders, models, normalizers, pre_tokenizers, processors
 from transformers import PreTrainedTokenizerBase, PreTrainedTokenizerFast
 
-from aerialvla.actions import LAND_TEXT
-from aerialvla.errors import AerialVLAError
-from aerialvla.prompt import IMAGE_TOKEN
+from aerialvla.kernel.actions import LAND_TEXT
+from aerialvla.kernel.errors import AerialVLAError
+from aerialvla.kernel.prompt import IMAGE_TOKEN
 
 PAD, BOS, EOS, UNK = "<pad>", "<s>", "</s>", "<unk>"
 SPECIAL_TOKENS = (PAD, BOS, EOS, UNK, IMAGE_TOKEN)

@@ -45,7 +45,7 @@ from safetensors.torch import load_file, save_file
 from tqdm import tqdm
 
 from aerialvla import __version__
-from aerialvla.errors import AerialVLAError
+from aerialvla.kernel.errors import AerialVLAError
 from aerialvla.vla.card import write_card
 from aerialvla.vla.checkpoint import save_checkpoint
 from aerialvla.vla.config import TrainConfig

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from aerialvla.actions import AXES, parse_action_text
-from aerialvla.prompt import build_prompt
+from aerialvla.kernel.actions import AXES, parse_action_text
+from aerialvla.kernel.prompt import build_prompt
 from aerialvla.vla.data import DatasetError, direction
 
 # predict(prompts, rows) -> action texts: the model's decoded outputs for these prompts and the

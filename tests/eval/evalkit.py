@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from aerialvla.eval.episodes import EpisodeSource
-from aerialvla.geometry import quat_from_euler, yaw_of
+from aerialvla.kernel.geometry import quat_from_euler, yaw_of
 from aerialvla.policy import Observation, Policy, SceneObjectSpec
 from aerialvla.sim import simulate as sim
 from aerialvla.sim.expert import PilotProfile

@@ -15,14 +15,14 @@ from typer.testing import CliRunner
 from vla_factory import RUN_CONFIG, TINY, make_run, tiny_config
 
 from aerialvla.cli import app
-from aerialvla.eval.runner import evaluate
-from aerialvla.eval.results import safe_name
-from aerialvla.inputs import InputSettings
-from aerialvla.mosaic import mosaic_jpeg
 from aerialvla.eval.registry import load_policy
+from aerialvla.eval.results import safe_name
+from aerialvla.eval.runner import evaluate
+from aerialvla.inputs import InputSettings
+from aerialvla.kernel.mosaic import mosaic_jpeg
+from aerialvla.kernel.prompt import build_prompt
+from aerialvla.kernel.trajectory import choose_description
 from aerialvla.policy import Observation, Policy
-from aerialvla.prompt import build_prompt
-from aerialvla.trajectory import choose_description
 from aerialvla.traveluav.png import decode_png
 from evalkit import tree
 

@@ -17,8 +17,8 @@ from rerun.chunk import RrdReader
 from typer.testing import CliRunner
 
 from aerialvla.cli import app
-from aerialvla.errors import SimulatorLost
 from aerialvla.eval import runner
+from aerialvla.kernel.errors import SimulatorLost
 
 WIDE = {"COLUMNS": "250", "TERM": "dumb", "NO_COLOR": "1"}
 

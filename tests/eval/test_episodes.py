@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 from factory import write_trajectory
 
-from aerialvla.errors import LayoutError
 from aerialvla.eval.episodes import land_rate, select_episodes
-from aerialvla.geometry import yaw_of
-from aerialvla.trajectory import choose_description
+from aerialvla.kernel.errors import LayoutError
+from aerialvla.kernel.geometry import yaw_of
+from aerialvla.kernel.trajectory import choose_description
 from aerialvla.traveluav.layout import SCENE_FILE
 from aerialvla.traveluav.reader import read_descriptions, read_log_ticks, read_mark_target, read_scene
 

@@ -15,10 +15,10 @@ import numpy as np
 import polars as pl
 import pytest
 
-from aerialvla.errors import EvalOutputError
 from aerialvla.eval import runner
 from aerialvla.eval.baselines import HintPolicy
 from aerialvla.eval.runner import evaluate
+from aerialvla.kernel.errors import EvalOutputError
 from aerialvla.traveluav.reader import list_ticks, read_descriptions, read_log_ticks
 from evalkit import script_metrics, tree
 

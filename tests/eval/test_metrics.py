@@ -5,7 +5,7 @@ import math
 import pytest
 
 from aerialvla.eval.metrics import by_difficulty, navigation_error, policy_metrics, spl_score, summarize
-from aerialvla.trajectory import difficulty
+from aerialvla.kernel.trajectory import difficulty
 
 # A ground truth of two legs: 30 m north then 40 m east, so L = 70 m and L - 20 = 50 m; it ends at
 # (30, 40, 0). The object the episode looks for sits elsewhere, at (35, 40, 0).

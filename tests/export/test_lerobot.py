@@ -16,9 +16,9 @@ import pytest
 from curated_run import KEPT_TICKS, TRAJECTORIES, curate
 from shard_rows import make_rows, synthetic_manifest, write_parquet
 
-from aerialvla.errors import ExportError, ShardFormatError
 from aerialvla.export.lerobot import export_lerobot, write_dataset
 from aerialvla.export.source import RunSource, ShardRef
+from aerialvla.kernel.errors import ExportError, ShardFormatError
 
 FEATURES = {
     "observation.images.mosaic": {"dtype": "image", "shape": [56, 56, 3], "names": ["height", "width", "channels"]},

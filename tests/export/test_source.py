@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from shard_rows import make_rows, synthetic_manifest, write_parquet
 
-from aerialvla.errors import ShardFormatError
 from aerialvla.export.source import RunSource, ShardRef, iter_trajectories, splits_with_shards
+from aerialvla.kernel.errors import ShardFormatError
 
 
 def source(run: Path, parts: list[list[dict]]) -> RunSource:

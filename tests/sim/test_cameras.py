@@ -7,8 +7,8 @@ from cli_errors import one_error_line
 from typer.testing import CliRunner
 
 from aerialvla.cli import app
-from aerialvla.errors import SettingsError
-from aerialvla.geometry import quat_from_euler
+from aerialvla.kernel.errors import SettingsError
+from aerialvla.kernel.geometry import quat_from_euler
 from aerialvla.sim.cameras import (
     CAMERA_FOLDERS,
     CameraSpec,

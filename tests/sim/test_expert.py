@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from aerialvla.geometry import yaw_of
+from aerialvla.kernel.geometry import yaw_of
 from aerialvla.sim.expert import IMAGE_TICKS, Expert, Pilot, PilotProfile, city_altitude_cap, delayed_route
 from aerialvla.sim.vehicle import Multirotor
 from aerialvla.sim.world import Box, World

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from aerialvla.geometry import quat_from_euler, quat_to_matrix
+from aerialvla.kernel.geometry import quat_from_euler, quat_to_matrix
 from aerialvla.sim.cameras import CameraSpec, load_camera_table
 from aerialvla.sim.maps import DEFAULT_MAPS, build_world
 from aerialvla.sim.render import (

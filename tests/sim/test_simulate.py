@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from aerialvla.kernel.geometry import yaw_of
 from aerialvla.sim import simulate as sim
-from aerialvla.geometry import yaw_of
 from aerialvla.sim.catalogue import CATALOGUE, distractors_of
 from aerialvla.sim.expert import PilotProfile
 from aerialvla.sim.maps import DEFAULT_MAPS

@@ -4,7 +4,7 @@ import time
 import numpy as np
 import pytest
 
-from aerialvla.geometry import quat_from_euler, yaw_of
+from aerialvla.kernel.geometry import quat_from_euler, yaw_of
 from aerialvla.sim.vehicle import (
     CONTACT_GAP,
     FORWARD_ONLY,

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from factory import write_trajectory
 
-from aerialvla.geometry import quat_from_euler
+from aerialvla.kernel.geometry import quat_from_euler
 from aerialvla.traveluav.layout import IMAGE_EVERY
 from aerialvla.traveluav.png import decode_png
 from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
@@ -95,7 +95,7 @@ def test_presets_set_land_frames_the_yaw_range_and_the_mosaic_mode(make_run, pre
 
 def test_the_aerovla_mosaic_reaches_the_shards(make_run) -> None:
     """The shard image is the aerovla mode's mosaic of the stored views (not the direct mode's)."""
-    from aerialvla.mosaic import compose, encode_jpeg
+    from aerialvla.kernel.mosaic import compose, encode_jpeg
 
     run = make_run(lambda root: flight(root, "m", step=(1.0, 0.0, 0.0)), config={"preset": "aerovla"})
     front = decode_png((run.src / "MapA" / "m" / "frontcamera" / "000005.png").read_bytes())

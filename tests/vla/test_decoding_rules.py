@@ -8,15 +8,15 @@ import torch
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
 from transformers import PreTrainedTokenizerFast
 
-from aerialvla.actions import action_text, parse_action_text
-from aerialvla.errors import ConfigError
 from aerialvla.eval.registry import load_policy
 from aerialvla.eval.runner import spec_options
-from aerialvla.hints import HINTS
 from aerialvla.inputs import InputSettings
-from aerialvla.mosaic import mosaic_jpeg
+from aerialvla.kernel.actions import action_text, parse_action_text
+from aerialvla.kernel.errors import ConfigError
+from aerialvla.kernel.hints import HINTS
+from aerialvla.kernel.mosaic import mosaic_jpeg
+from aerialvla.kernel.prompt import build_prompt
 from aerialvla.policy import CheckpointError, Observation
-from aerialvla.prompt import build_prompt
 from aerialvla.vla.checkpoint import load_checkpoint_policy, save_checkpoint
 from aerialvla.vla.config import resolve
 from aerialvla.vla.decoding import (

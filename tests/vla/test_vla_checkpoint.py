@@ -5,8 +5,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from aerialvla.actions import action_text, parse_action_text
 from aerialvla.eval.registry import load_policy
+from aerialvla.kernel.actions import action_text, parse_action_text
 from aerialvla.policy import CheckpointError, Observation
 from aerialvla.vla.checkpoint import load_checkpoint_policy, load_model, read_meta
 from aerialvla.vla.data import open_runs

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from aerialvla.errors import ConfigError
+from aerialvla.kernel.errors import ConfigError
 from aerialvla.vla.config import TrainConfig, load_config_file, resolve
 
 

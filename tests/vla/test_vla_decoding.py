@@ -1,8 +1,8 @@
 import pytest
 import torch
 
-from aerialvla.actions import action_text, parse_action_text
-from aerialvla.prompt import build_prompt
+from aerialvla.kernel.actions import action_text, parse_action_text
+from aerialvla.kernel.prompt import build_prompt
 from aerialvla.vla.config import resolve
 from aerialvla.vla.decoding import ActionGrammar, complete, greedy_actions, token_surfaces, valid_prefix
 from aerialvla.vla.model import compact_model, image_inputs

@@ -10,7 +10,7 @@ from transformers import LlavaForConditionalGeneration
 from vla_factory import TINY_BASE_LAYERS as LAYERS
 from vla_factory import tiny_base_config
 
-from aerialvla.prompt import build_prompt
+from aerialvla.kernel.prompt import build_prompt
 from aerialvla.vla.model import BaseModelError, base_model
 from aerialvla.vla.tokenizer import ExampleEncoder
 from aerialvla.vla.training import train

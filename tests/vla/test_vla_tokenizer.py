@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from transformers import AutoTokenizer
 
-from aerialvla.prompt import build_prompt
+from aerialvla.kernel.prompt import build_prompt
 from aerialvla.vla.tokenizer import ACTION_PIECES, SPECIAL_TOKENS, ExampleEncoder, TokenizerError, build_tokenizer
 
 PROMPTS = [build_prompt("forward-right", "a red car by the kiosk"), build_prompt("", "the blue truck"),

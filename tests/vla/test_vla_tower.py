@@ -1,6 +1,6 @@
 import torch
 
-from aerialvla.prompt import build_prompt
+from aerialvla.kernel.prompt import build_prompt
 from aerialvla.vla.config import resolve
 from aerialvla.vla.model import compact_model, freeze_for_training, image_inputs
 from aerialvla.vla.tokenizer import ExampleEncoder, build_tokenizer

@@ -1,7 +1,7 @@
 import polars as pl
 import pytest
 
-from aerialvla.prompt import build_prompt
+from aerialvla.kernel.prompt import build_prompt
 from aerialvla.vla.data import DatasetError, direction
 from aerialvla.vla.validation import figures, hint_side, majority, mirror_hint, validate
 

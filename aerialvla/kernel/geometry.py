@@ -7,7 +7,7 @@ frame rotated by yaw alone. Quaternions are numpy arrays in (x, y, z, w) order, 
 store them. Yaw is the rotation about +z (down): positive turns right, clockwise seen from above.
 
 Every result is the same bits on every machine, as recordings and shards must be: trigonometry is
-fdlibm's (`aerialvla.fdlibm`), products and norms are written out rather than sent to BLAS.
+fdlibm's (`aerialvla.kernel.fdlibm`), products and norms are written out rather than sent to BLAS.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from aerialvla import fdlibm
+from aerialvla.kernel import fdlibm
 
 Vec = NDArray[np.float64]
 

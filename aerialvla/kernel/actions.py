@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from aerialvla.errors import ConfigError
-from aerialvla.geometry import world_to_heading, wrap_angle
+from aerialvla.kernel.errors import ConfigError
+from aerialvla.kernel.geometry import world_to_heading, wrap_angle
 
 N_BINS = 99
 LAND_TEXT = " LAND"

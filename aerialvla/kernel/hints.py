@@ -7,8 +7,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from aerialvla import fdlibm
-from aerialvla.geometry import world_to_body
+from aerialvla.kernel import fdlibm
+from aerialvla.kernel.geometry import world_to_body
 
 # Below this horizontal distance the bearing is undefined; the released code then gives no hint.
 MIN_HORIZONTAL_M = 0.01

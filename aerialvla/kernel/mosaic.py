@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from aerialvla.errors import ConfigError
+from aerialvla.kernel.errors import ConfigError
 
 MosaicMode = Literal["direct", "aerovla"]
 MODES = ("direct", "aerovla")

@@ -1,4 +1,5 @@
-"""The layout's depth codec: metres <-> the uint8 counts of a `<camera>_depth/` PNG."""
+"""The depth codec: metres <-> the uint8 counts of a TravelUAV `<camera>_depth/` PNG (the geometry
+filter decides in metres; the simulator and the recording writer encode)."""
 
 from __future__ import annotations
 

@@ -7,14 +7,26 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from aerialvla.geometry import wrap_angle
-from aerialvla.traveluav.reader import SpawnArea
+from aerialvla.kernel.geometry import wrap_angle
 
 EASY_MAX_PATH_M = 250.0  # the benchmark's rule: full ground-truth path length <= 250 m is easy
+
+
+@dataclass(frozen=True)
+class SpawnArea:
+    """One 18-field entry of `map_spawnarea_info.json` (box min xyz, box max xyz, euler, object
+    xyz [9:12], quaternion w x y z [12:16], asset name [16], scale [17])."""
+
+    key: tuple[float, float, float]  # where the benchmark measures the distance from mark.json's target
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]  # (x, y, z, w)
+    asset: str
+    scale: float
 
 
 def choose_description(descriptions: Sequence[str], seed: int, traj_id: str) -> int:
@@ -64,7 +76,7 @@ def instantaneous_yaw_rates(ticks: Sequence[int], yaws: Sequence[float], imu_rat
     sample has a finite one ("imu"), else the central difference of the neighbouring samples'
     yaws over their tick gap ("orientation"; one-sided at the ends), 0 for a lone sample ("none").
     This is the filter's optional `imu` rate; the default decides on the label's own turn
-    (`aerialvla.actions.step_yaw_rate`)."""
+    (`aerialvla.kernel.actions.step_yaw_rate`)."""
     out: list[tuple[float, str]] = []
     n = len(ticks)
     for i, w in enumerate(imu_rates):

@@ -19,8 +19,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from aerialvla.errors import ConfigError
-from aerialvla.traveluav.depth import decode_depth_m
+from aerialvla.kernel.depth import decode_depth_m
+from aerialvla.kernel.errors import ConfigError
 
 LATERAL_CLEAR = "lateral_clear"
 YawRateSource = Literal["step", "imu"]
