@@ -105,8 +105,8 @@ def _context(source: Path | None, out: Path | None, config: Path | None, preset:
              card_dir: Path | None = None) -> tuple[Any, dict[str, Any]]:
     """The run's context and manifest header, every input checked before --out is made;
     `card_dir`: the folder the data card's folder (CARD_DIR/NAME) goes in, checked too."""
-    from aerialvla.config import load_config_file, resolve
-    from aerialvla.run_manifest import header
+    from aerialvla.formats.curation_config import load_config_file, resolve
+    from aerialvla.formats.run_manifest import header
     from pipeline.stage import RunContext
     from stages.sources import check_source
 
@@ -212,7 +212,7 @@ def curate(
     With `--executor ray` the per-trajectory chains and the shard tasks run as Ray tasks, on a Ray
     started here or on the cluster at `--ray-address`; the bytes written are the same."""
     from aerialvla.datacard import card_folder
-    from aerialvla.run_manifest import RunManifest
+    from aerialvla.formats.run_manifest import RunManifest
     from pipeline.run import run_pipeline
     from stages import all_stages
 
@@ -294,7 +294,7 @@ def inspect(
 def validate(run: Annotated[Path, typer.Argument(help="A run folder written by `curate`.")]) -> None:
     """Check a run: shard hashes, schemas and count reconciliation (exit 1 on any mismatch, 2 when
     RUN is no run folder at all)."""
-    from aerialvla.run_manifest import MANIFEST_FILE
+    from aerialvla.formats.run_manifest import MANIFEST_FILE
     from aerialvla.validate import validate_run
 
     # bad input (exit 2), not a run that fails the checks (exit 1)
@@ -341,7 +341,7 @@ def card(
 ) -> None:
     """Regenerate the data card of a run from its manifest and ledger."""
     from aerialvla.datacard import card_folder
-    from aerialvla.run_manifest import RunManifest
+    from aerialvla.formats.run_manifest import RunManifest
 
     try:
         folder = card_dir or card_folder(DEFAULT_CARDS, RunManifest.load(run).dataset.name)

@@ -20,14 +20,14 @@ import numpy as np
 import polars as pl
 from matplotlib.figure import Figure
 
-from aerialvla.config import check_dataset_name, config_image_step_s
-from aerialvla.hf_features import card_features_yaml
+from aerialvla.formats.curation_config import check_dataset_name, config_image_step_s
+from aerialvla.formats.hf_features import card_features_yaml
+from aerialvla.formats.run_manifest import RunManifest, read_run_table
+from aerialvla.formats.shard_row import COLUMNS, Column
+from aerialvla.formats.shard_schema import arrow_schema
 from aerialvla.kernel.actions import AXES, N_BINS, preset
 from aerialvla.kernel.geofilter import FilterParams
 from aerialvla.kernel.hints import HINTS
-from aerialvla.run_manifest import RunManifest, read_run_table
-from aerialvla.shard_row import COLUMNS, Column
-from aerialvla.shard_schema import arrow_schema
 from pipeline.atomic import write_bytes_atomic
 from pipeline.run import LEDGER_FILE
 

@@ -15,10 +15,10 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from aerialvla.formats.mcap_io import LABELS_TOPIC, iter_mcap_labels, read_mcap_frame, read_mcap_summary
+from aerialvla.formats.mcap_labels import LABEL_COLUMNS, labels_from_row
+from aerialvla.formats.shard_schema import METADATA_KEY
 from aerialvla.kernel.errors import FrameIndexError, ShardFormatError
-from aerialvla.mcap_io import LABELS_TOPIC, iter_mcap_labels, read_mcap_frame, read_mcap_summary
-from aerialvla.mcap_labels import LABEL_COLUMNS, labels_from_row
-from aerialvla.shard_schema import METADATA_KEY
 from pipeline.atomic import write_bytes_atomic
 
 CONTENT_COLUMNS = ("traj_id", "hint", "bin_dx", "bin_dz", "bin_dpsi", "land", "evasion", "split", "difficulty")

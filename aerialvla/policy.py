@@ -10,7 +10,7 @@ Privileged baselines (the expert) also get the pose, the target and the episode'
 fills those fields only for a policy whose `privileged` is True, so a learned policy cannot lean
 on them by accident.
 
-A trained policy's `inputs` are the input settings of its training runs (`aerialvla.inputs`), which
+A trained policy's `inputs` are the input settings of its training runs (`aerialvla.formats.inputs`), which
 the closed loop builds its steps with; a baseline has none and flies with the evaluation's defaults.
 
 The implementations import this interface and nothing here imports them: the factory that builds
@@ -25,11 +25,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from aerialvla.formats.traveluav.layout import SceneObjectSpec
 from aerialvla.kernel.errors import AerialVLAError
-from aerialvla.traveluav.layout import SceneObjectSpec
 
 if TYPE_CHECKING:
-    from aerialvla.inputs import InputSettings
+    from aerialvla.formats.inputs import InputSettings
 
 
 class PolicySpecError(AerialVLAError, ValueError):

@@ -13,9 +13,9 @@ from pathlib import Path
 import polars as pl
 import pyarrow.parquet as pq
 
+from aerialvla.formats.run_manifest import RunManifest, ShardRecord, read_run_table, run_file
+from aerialvla.formats.shard_schema import SHARD_SCHEMA
 from aerialvla.kernel.errors import ManifestError, RunTableError, ShardFormatError
-from aerialvla.run_manifest import RunManifest, ShardRecord, read_run_table, run_file
-from aerialvla.shard_schema import SHARD_SCHEMA
 from pipeline.hashing import sha256_file
 
 
@@ -64,7 +64,7 @@ def _check_shard(run: Path, rec: ShardRecord, path: Path) -> list[str]:
         if rows != rec.rows:
             out.append(f"{rec.path}: {rows} rows, manifest says {rec.rows}")
         return out
-    from aerialvla.mcap_io import iter_mcap_labels, read_mcap_summary
+    from aerialvla.formats.mcap_io import iter_mcap_labels, read_mcap_summary
 
     try:
         summary = read_mcap_summary(path)

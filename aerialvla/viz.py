@@ -19,14 +19,14 @@ import polars as pl
 import rerun as rr
 import rerun.blueprint as rrb
 
+from aerialvla.formats.run_manifest import RunManifest, read_run_table, run_file
+from aerialvla.formats.traveluav.layout import depth_dir
+from aerialvla.formats.traveluav.png import decode_png
+from aerialvla.formats.traveluav.reader import is_inside
 from aerialvla.kernel.depth import decode_depth_m
 from aerialvla.kernel.errors import LayoutError
 from aerialvla.kernel.geofilter import FilterParams, region_slice
 from aerialvla.kernel.geometry import body_to_world, quat_from_euler
-from aerialvla.run_manifest import RunManifest, read_run_table, run_file
-from aerialvla.traveluav.layout import depth_dir
-from aerialvla.traveluav.png import decode_png
-from aerialvla.traveluav.reader import is_inside
 from pipeline.atomic import write_atomic
 from pipeline.hashing import task_id
 from pipeline.parts import part_path, read_parts

@@ -89,7 +89,7 @@ def run_floor(source: Path, workers: int, decoder: str) -> tuple[int, float, flo
 
 def run_pipeline_in_process(source: Path, out: Path, workers: int) -> tuple[dict, float, float]:
     """The curation itself (every stage, ledger, manifest): no interpreter start-up, no card."""
-    from aerialvla.config import resolve
+    from aerialvla.formats.curation_config import resolve
     from pipeline.run import run_pipeline
     from pipeline.stage import RunContext
     from stages import all_stages
@@ -150,9 +150,9 @@ def realistic(dest: Path, n_trajectories: int, pool: int = 60) -> Path:
     from a pool of distinct ~55 KB PNGs, tiny PNGs for the other views and the depth maps (no frame
     is a filter candidate, so the filter reads none), five log records per frame, flying north at
     2 m/s towards a target straight ahead."""
+    from aerialvla.formats.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_PERIOD_S, depth_dir
+    from aerialvla.formats.traveluav.recording import TrajectoryWriter, make_log_record
     from aerialvla.kernel.geometry import quat_from_euler
-    from aerialvla.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_PERIOD_S, depth_dir
-    from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
 
     shutil.rmtree(dest, ignore_errors=True)
     rng = np.random.default_rng(0)

@@ -21,13 +21,13 @@ from pathlib import Path
 from aerialvla.eval.client import CAMERA_FOLDERS, connect
 from aerialvla.eval.control import execute
 from aerialvla.eval.servers import EmbeddedServer
+from aerialvla.formats.traveluav.benchmark_results import EvalEpisodeWriter
+from aerialvla.formats.traveluav.png import decode_png
 from aerialvla.kernel.actions import dequantize, parse_action_text, preset
 from aerialvla.kernel.geometry import quat_from_euler
 from aerialvla.kernel.hints import hint_at
 from aerialvla.kernel.mosaic import mosaic_jpeg
 from aerialvla.kernel.prompt import build_prompt
-from aerialvla.traveluav.benchmark_results import EvalEpisodeWriter
-from aerialvla.traveluav.png import decode_png
 
 ACTION = "58 49 49"  # 2.96 m forward, level, no turn
 

@@ -88,7 +88,7 @@ def per_task(ex) -> tuple[float, float]:
 
 def curate(ex, source: Path, out: Path) -> tuple[int, float, float, dict[str, str]]:
     """(frames, wall seconds, CPU seconds, shard path -> sha256) of one fresh curation."""
-    from aerialvla.config import resolve
+    from aerialvla.formats.curation_config import resolve
     from pipeline.run import run_pipeline
     from pipeline.stage import RunContext
     from stages import all_stages

@@ -194,8 +194,8 @@ def main() -> None:
     ap.add_argument("--policy-steps", type=int, default=60)
     ap.add_argument("--checkpoint", type=Path, help="a trained checkpoint folder for the latency figure")
     args = ap.parse_args()
-    from aerialvla.config import resolve as curation_config
-    from aerialvla.run_manifest import header
+    from aerialvla.formats.curation_config import resolve as curation_config
+    from aerialvla.formats.run_manifest import header
     from aerialvla.sim.simulate import default_recording
     from pipeline.run import run_pipeline
     from pipeline.stage import RunContext

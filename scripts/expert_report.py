@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
+from aerialvla.formats.traveluav.layout import CAMERAS, LOG_DIR, depth_dir
+from aerialvla.formats.traveluav.png import decode_png
+from aerialvla.formats.traveluav.reader import list_ticks, parse_log_record, read_json, read_mark_target
 from aerialvla.kernel.geofilter import FilterParams, decide
 from aerialvla.kernel.hints import bearing_deg
 from aerialvla.sim.maps import DEFAULT_MAPS, style_of
 from aerialvla.sim.simulate import EpisodeProfile, simulate
-from aerialvla.traveluav.layout import CAMERAS, LOG_DIR, depth_dir
-from aerialvla.traveluav.png import decode_png
-from aerialvla.traveluav.reader import list_ticks, parse_log_record, read_json, read_mark_target
 
 EASY_MAX_M = 250.0
 

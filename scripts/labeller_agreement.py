@@ -32,9 +32,9 @@ sys.path.insert(0, str(ROOT))
 from aerialvla.eval.episodes import select_episodes  # noqa: E402
 from aerialvla.eval.expert import ExpertPolicy  # noqa: E402
 from aerialvla.eval.loop import LoopSettings, policy_episode  # noqa: E402
+from aerialvla.formats.traveluav.layout import IMAGE_EVERY  # noqa: E402
 from aerialvla.kernel.actions import AXES, N_BINS, preset, quantize, zero_bins  # noqa: E402
 from aerialvla.sim.planner import NoPathError  # noqa: E402
-from aerialvla.traveluav.layout import IMAGE_EVERY  # noqa: E402
 
 PRESET = "paper"
 COLUMNS = ["traj_id", "frame", "bin_dx", "bin_dz", "bin_dpsi", "land", "split"]

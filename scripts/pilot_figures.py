@@ -17,8 +17,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from aerialvla.traveluav.layout import IMAGE_EVERY  # noqa: E402
-from aerialvla.traveluav.reader import discover_trajectories, read_log_ticks, read_mark_target  # noqa: E402
+from aerialvla.formats.traveluav.layout import IMAGE_EVERY  # noqa: E402
+from aerialvla.formats.traveluav.reader import discover_trajectories, read_log_ticks, read_mark_target  # noqa: E402
 
 
 def main() -> None:

@@ -10,9 +10,9 @@ from typing import Any, NamedTuple
 
 import polars as pl
 
+from aerialvla.formats.traveluav.reader import read_depth_counts, scan_depth_folder
 from aerialvla.kernel.errors import FrameInputError
 from aerialvla.kernel.geofilter import FilterParams, decide
-from aerialvla.traveluav.reader import read_depth_counts, scan_depth_folder
 from pipeline.parts import STAGE_MANIFEST
 from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, by_frame, part

@@ -22,13 +22,9 @@ from typing import Any
 
 import polars as pl
 
-from aerialvla.kernel.actions import is_terminal, step_yaw_rate
-from aerialvla.kernel.errors import LayoutError
-from aerialvla.kernel.geometry import quat_norm, yaw_of
-from aerialvla.kernel.trajectory import SpawnArea, choose_description, difficulty as difficulty_of, instantaneous_yaw_rates, path_length, snap_target
-from aerialvla.traveluav.layout import CAMERAS, EXPERT_LABELS_FILE, IMAGE_EVERY, LOG_DIR, ExpertLabel, image_step_s
-from aerialvla.traveluav.png import read_png_header
-from aerialvla.traveluav.reader import (
+from aerialvla.formats.traveluav.layout import CAMERAS, EXPERT_LABELS_FILE, IMAGE_EVERY, LOG_DIR, ExpertLabel, image_step_s
+from aerialvla.formats.traveluav.png import read_png_header
+from aerialvla.formats.traveluav.reader import (
     LogTick,
     TickFile,
     is_inside,
@@ -40,6 +36,10 @@ from aerialvla.traveluav.reader import (
     read_mark_target,
     scan_ticks,
 )
+from aerialvla.kernel.actions import is_terminal, step_yaw_rate
+from aerialvla.kernel.errors import LayoutError
+from aerialvla.kernel.geometry import quat_norm, yaw_of
+from aerialvla.kernel.trajectory import SpawnArea, choose_description, difficulty as difficulty_of, instantaneous_yaw_rates, path_length, snap_target
 from pipeline.atomic import write_parquet_atomic
 from pipeline.hashing import stable_hash
 from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Task, TaskResult

@@ -7,9 +7,9 @@ from typing import Any
 
 import polars as pl
 
+from aerialvla.formats.traveluav.png import decode_png
 from aerialvla.kernel.errors import LayoutError
 from aerialvla.kernel.mosaic import mosaic_jpeg
-from aerialvla.traveluav.png import decode_png
 from pipeline.stage import KEPT, QUARANTINED, RunContext, Task, TaskResult
 from stages.common import TrajectoryStage, part
 

@@ -16,11 +16,11 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from aerialvla.shard_row import COLUMNS, Column
-from aerialvla.shard_schema import METADATA_KEY, SHARD_SCHEMA, content_config, shard_metadata
+from aerialvla.formats.shard_row import COLUMNS, Column
+from aerialvla.formats.shard_schema import METADATA_KEY, SHARD_SCHEMA, content_config, shard_metadata
+from pipeline import parts
 from pipeline.atomic import write_atomic
 from pipeline.hashing import file_record, stable_hash, task_id
-from pipeline import parts
 from pipeline.parts import part_sha256
 from pipeline.stage import KEPT, RunContext, Task, TaskResult
 from stages import STAGE_ORDER
@@ -115,7 +115,7 @@ class ShardsStage(CurationStage):
         pq_path = ctx.out_dir / p["parquet"]
         write_atomic(pq_path, lambda tmp: _write_parquet(arrow, tmp, meta))
         if p.get("mcap"):
-            from aerialvla.mcap_io import McapShardWriter
+            from aerialvla.formats.mcap_io import McapShardWriter
 
             def write_mcap(tmp: Path) -> None:
                 columns = table.to_dict(as_series=False)  # plain lists: cheaper than a dict per row from polars

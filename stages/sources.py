@@ -12,10 +12,10 @@ import os
 from pathlib import Path
 from typing import Any
 
+from aerialvla.formats.traveluav.reader import discover_trajectories, read_spawn_objects
+from aerialvla.formats.traveluav.splits import SPLIT_FILES, read_split_files, split_of_trajectories
 from aerialvla.kernel.errors import LayoutError
 from aerialvla.kernel.trajectory import SpawnArea
-from aerialvla.traveluav.reader import discover_trajectories, read_spawn_objects
-from aerialvla.traveluav.splits import SPLIT_FILES, read_split_files, split_of_trajectories
 from pipeline.hashing import task_id
 from pipeline.stage import RunContext, Task
 

@@ -19,7 +19,7 @@ import polars as pl
 import pytest
 from factory import run_header, test_config
 
-from aerialvla.config import resolve
+from aerialvla.formats.curation_config import resolve
 from aerialvla.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
 from pipeline.run import RunReport, run_pipeline

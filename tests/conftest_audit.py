@@ -23,7 +23,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from aerialvla.config import resolve
+from aerialvla.formats.curation_config import resolve
 from aerialvla.kernel.depth import encode_depth_uint8
 from pipeline.hashing import task_id
 from pipeline.parts import part_path

@@ -19,7 +19,7 @@ from factory import test_config, write_trajectory
 from typer.testing import CliRunner
 
 from aerialvla.cli import app
-from aerialvla.traveluav.recording import write_split_files
+from aerialvla.formats.traveluav.recording import write_split_files
 
 TRAJECTORIES = ("MapA/ahead", "MapA/gappy", "MapB/seen")  # export order: train first, then by traj_id
 KEPT_TICKS = {"MapA/ahead": [0, 5, 10, 15, 20, 25], "MapA/gappy": [0, 5, 20, 25], "MapB/seen": [0, 5, 10, 15, 20]}

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
+from aerialvla.formats.run_manifest import header
+from aerialvla.formats.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_PERIOD_S
+from aerialvla.formats.traveluav.recording import TrajectoryWriter, make_log_record
 from aerialvla.kernel.geometry import quat_from_euler
-from aerialvla.run_manifest import header
-from aerialvla.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_PERIOD_S
-from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
 
 SIZE = 64  # small views keep tests fast; the ingest is configured to expect this size
 

@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from aerialvla.shard_schema import METADATA_KEY, SHARD_SCHEMA
+from aerialvla.formats.shard_schema import METADATA_KEY, SHARD_SCHEMA
 
 SHARD_METADATA = {"preset": "paper", "config_hash": "c0ffee", "schema_version": 1}
 
@@ -77,7 +77,7 @@ def write_parquet(path: Path, rows: list[dict[str, Any]], *, row_group_size: int
 def synthetic_manifest(*, mosaic_size: int = 224, shards: list[dict[str, Any]] | None = None) -> "RunManifest":
     """A typed run manifest for hand-made shards: every field `RunManifest.from_json` requires, with
     only what the readers under test use set to something meaningful."""
-    from aerialvla.run_manifest import RUN_MANIFEST_VERSION, RunManifest
+    from aerialvla.formats.run_manifest import RUN_MANIFEST_VERSION, RunManifest
 
     return RunManifest.from_json({
         "manifest_version": RUN_MANIFEST_VERSION, "toolkit": {"name": "aerialvla-data", "version": "0"},

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from aerialvla.config import load_config_file, resolve, yaw_rate_eps
+from aerialvla.formats.curation_config import load_config_file, resolve, yaw_rate_eps
 from aerialvla.kernel.errors import ConfigError
 
 

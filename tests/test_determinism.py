@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from factory import write_trajectory
 
-from aerialvla.traveluav.recording import write_split_files
+from aerialvla.formats.traveluav.recording import write_split_files
 
 # Seeded randomness on: the bearing noise and the description choice must not depend on workers.
 CONFIG = {"hints": {"bearing_noise_deg": 5.0, "noise_seed": 7}, "ingest": {"description_seed": 3}}

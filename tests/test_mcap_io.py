@@ -6,9 +6,9 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from shard_rows import SHARD_METADATA, jpeg, make_rows
 
+from aerialvla.formats.mcap_io import McapShardWriter, iter_mcap_labels, read_mcap_frame, read_mcap_summary
+from aerialvla.formats.mcap_labels import LABELS_JSON_SCHEMA, labels_from_row
 from aerialvla.kernel.errors import FrameIndexError, ShardFormatError
-from aerialvla.mcap_io import McapShardWriter, iter_mcap_labels, read_mcap_frame, read_mcap_summary
-from aerialvla.mcap_labels import LABELS_JSON_SCHEMA, labels_from_row
 
 # make_rows(): trajectory A has 6 frames (ticks 0..25), B has 4 (ticks 0..15); B starts 1 s after A's last frame.
 A_LOG_NS = [0, 500_000_000, 1_000_000_000, 1_500_000_000, 2_000_000_000, 2_500_000_000]

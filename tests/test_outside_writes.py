@@ -15,8 +15,8 @@ from factory import test_config as small_config
 from typer.testing import CliRunner
 
 from aerialvla.cli import app
+from aerialvla.formats.run_manifest import run_file
 from aerialvla.kernel.errors import ManifestError
-from aerialvla.run_manifest import run_file
 from aerialvla.sim.maps import MapNameError, build_world, check_map_name
 from aerialvla.validate import validate_run
 

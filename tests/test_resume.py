@@ -19,8 +19,8 @@ import pyarrow.parquet as pq
 import pytest
 from factory import write_trajectory
 
-from aerialvla.mcap_io import read_mcap_summary
-from aerialvla.traveluav.recording import write_split_files
+from aerialvla.formats.mcap_io import read_mcap_summary
+from aerialvla.formats.traveluav.recording import write_split_files
 from aerialvla.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
 from stages import STAGE_ORDER

@@ -1,4 +1,4 @@
-"""The shard row is defined once (aerialvla/shard_row.py): every format and reader follows it."""
+"""The shard row is defined once (aerialvla/formats/shard_row.py): every format and reader follows it."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ from shard_rows import make_rows
 
 from aerialvla.datacard import shard_features_yaml, shard_fields
 from aerialvla.export.lerobot import features
-from aerialvla.mcap_labels import LABELS_JSON_SCHEMA, LabelRecord
-from aerialvla.shard_row import COLUMNS, Column, FeaturePart, Label, LeRobotFeature
-from aerialvla.shard_schema import SHARD_SCHEMA, arrow_schema
+from aerialvla.formats.mcap_labels import LABELS_JSON_SCHEMA, LabelRecord
+from aerialvla.formats.shard_row import COLUMNS, Column, FeaturePart, Label, LeRobotFeature
+from aerialvla.formats.shard_schema import SHARD_SCHEMA, arrow_schema
 from aerialvla.vla.data import loader_columns
 from stages import STAGE_ORDER
 from stages.shards import stage_columns

@@ -3,13 +3,10 @@ import json
 import numpy as np
 import pytest
 
-from aerialvla.kernel.depth import decode_depth_m, encode_depth_uint8
-from aerialvla.kernel.errors import LayoutError
-from aerialvla.policy import SceneObjectSpec
-from aerialvla.traveluav.benchmark_results import write_merged_data
-from aerialvla.traveluav.layout import SCENE_FILE
-from aerialvla.traveluav.png import decode_png, read_png_header
-from aerialvla.traveluav.reader import (
+from aerialvla.formats.traveluav.benchmark_results import write_merged_data
+from aerialvla.formats.traveluav.layout import SCENE_FILE
+from aerialvla.formats.traveluav.png import decode_png, read_png_header
+from aerialvla.formats.traveluav.reader import (
     LogTick,
     discover_trajectories,
     parse_log_record,
@@ -20,8 +17,11 @@ from aerialvla.traveluav.reader import (
     read_scene,
     read_spawn_objects,
 )
-from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record, write_split_files
-from aerialvla.traveluav.splits import read_split_files
+from aerialvla.formats.traveluav.recording import TrajectoryWriter, make_log_record, write_split_files
+from aerialvla.formats.traveluav.splits import read_split_files
+from aerialvla.kernel.depth import decode_depth_m, encode_depth_uint8
+from aerialvla.kernel.errors import LayoutError
+from aerialvla.policy import SceneObjectSpec
 
 
 def test_depth_encoding_boundaries() -> None:

@@ -15,7 +15,7 @@ import pytest
 from conftest import execute
 from factory import write_trajectory
 
-from aerialvla.traveluav.recording import write_split_files
+from aerialvla.formats.traveluav.recording import write_split_files
 
 # (map, uuid, yaw rate rad/s, target (N, E, D)); 6 image frames each (26 log ticks).
 TRAJECTORIES = (

@@ -22,10 +22,10 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
+from aerialvla.formats.traveluav.layout import SceneObjectSpec
+from aerialvla.formats.traveluav.recording import make_log_record
 from aerialvla.kernel.errors import ConfigError, SimulatorError, SimulatorLost, SimulatorUnreachable
 from aerialvla.kernel.geometry import yaw_of
-from aerialvla.traveluav.layout import SceneObjectSpec
-from aerialvla.traveluav.recording import make_log_record
 
 FRONT_CAMERA, DOWN_CAMERA = "FrontCamera", "DownCamera"  # the benchmark's settings.json names
 CAMERA_FOLDERS = {FRONT_CAMERA: "frontcamera", DOWN_CAMERA: "downcamera"}

@@ -41,17 +41,17 @@ from aerialvla.eval.expert import ExpertPolicy
 from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, LoopSettings, policy_episode
 from aerialvla.eval.registry import check_decode, check_spec, load_policy
 from aerialvla.eval.servers import EmbeddedServer
+from aerialvla.formats.traveluav.layout import EXPERT_LABELS_FILE, IMAGE_EVERY, ExpertLabel
+from aerialvla.formats.traveluav.png import decode_png
+from aerialvla.formats.traveluav.reader import read_expert_labels, read_json
+from aerialvla.formats.traveluav.recording import TrajectoryWriter, write_expert_labels
+from aerialvla.formats.traveluav.splits import SPLIT_FILES
 from aerialvla.kernel.actions import dequantize, is_near_zero, parse_action_text, preset as action_space, quantize
 from aerialvla.kernel.errors import ConfigError, SimulatorError
 from aerialvla.kernel.hints import hint_at
 from aerialvla.kernel.mosaic import mosaic_jpeg
 from aerialvla.kernel.prompt import build_prompt
 from aerialvla.policy import Observation, Policy
-from aerialvla.traveluav.layout import EXPERT_LABELS_FILE, IMAGE_EVERY, ExpertLabel
-from aerialvla.traveluav.png import decode_png
-from aerialvla.traveluav.reader import read_expert_labels, read_json
-from aerialvla.traveluav.recording import TrajectoryWriter, write_expert_labels
-from aerialvla.traveluav.splits import SPLIT_FILES
 from pipeline.atomic import write_json_atomic
 
 DAGGER_FILE = "dagger.json"

@@ -20,12 +20,8 @@ from collections.abc import Collection, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from aerialvla.kernel.errors import LayoutError
-from aerialvla.kernel.geometry import quat_from_euler
-from aerialvla.kernel.trajectory import SpawnArea, choose_description, difficulty, path_length, spawn_entry
-from aerialvla.sim.catalogue import asset_name
-from aerialvla.traveluav.layout import IMAGE_EVERY, MARK_FILE, SCENE_FILE, SceneObjectSpec
-from aerialvla.traveluav.reader import (
+from aerialvla.formats.traveluav.layout import IMAGE_EVERY, MARK_FILE, SCENE_FILE, SceneObjectSpec
+from aerialvla.formats.traveluav.reader import (
     TrajectoryRef,
     discover_trajectories,
     read_descriptions,
@@ -34,7 +30,11 @@ from aerialvla.traveluav.reader import (
     read_scene,
     read_spawn_objects,
 )
-from aerialvla.traveluav.splits import UNSEEN_SCENE_MAPS, read_split_files, split_of_trajectories
+from aerialvla.formats.traveluav.splits import UNSEEN_SCENE_MAPS, read_split_files, split_of_trajectories
+from aerialvla.kernel.errors import LayoutError
+from aerialvla.kernel.geometry import quat_from_euler
+from aerialvla.kernel.trajectory import SpawnArea, choose_description, difficulty, path_length, spawn_entry
+from aerialvla.sim.catalogue import asset_name
 
 TEST_SPLITS = ("test_seen", "test_unseen_object", "test_unseen_map")
 ALL = "all"  # the one split of a source without split files

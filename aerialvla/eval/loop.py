@@ -32,14 +32,14 @@ import numpy as np
 from aerialvla.eval.client import AirSimLink, Sample
 from aerialvla.eval.control import SAMPLES_PER_STEP, execute
 from aerialvla.eval.episodes import EpisodeSource
-from aerialvla.inputs import InputSettings
+from aerialvla.formats.inputs import InputSettings
+from aerialvla.formats.traveluav.png import decode_png
 from aerialvla.kernel.actions import dequantize, is_near_zero, parse_action_text, preset
 from aerialvla.kernel.errors import PolicyFailure, SimulatorError
 from aerialvla.kernel.hints import hint_at
 from aerialvla.kernel.mosaic import mosaic_jpeg
 from aerialvla.kernel.prompt import build_prompt
 from aerialvla.policy import Episode, Observation, Policy
-from aerialvla.traveluav.png import decode_png
 
 MAX_STEPS = 200
 SUCCESS_M = 20.0

@@ -60,7 +60,7 @@ def load_policy(spec: str, *, preset: str | None = None, **options: Any) -> Poli
     decode = options.pop("decode", None)
     if name in BASELINES:
         from aerialvla.eval.baselines import make_baseline
-        from aerialvla.inputs import DEFAULT_PRESET
+        from aerialvla.formats.inputs import DEFAULT_PRESET
 
         return make_baseline(name, arg or None, preset=preset or DEFAULT_PRESET, **options)
     from aerialvla.vla.checkpoint import load_checkpoint_policy

@@ -17,8 +17,8 @@ from typing import Any
 
 from aerialvla.eval.episodes import SPLIT_LABELS, EpisodeSource
 from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, SUCCESS_M
-from aerialvla.inputs import SETTINGS
-from aerialvla.traveluav.reader import read_log_ticks
+from aerialvla.formats.inputs import SETTINGS
+from aerialvla.formats.traveluav.reader import read_log_ticks
 from pipeline.atomic import write_atomic, write_bytes_atomic
 
 PLOTS = "plots"

@@ -27,11 +27,11 @@ from pathlib import Path
 from typing import Any
 
 from aerialvla.eval.episodes import EpisodeSource
+from aerialvla.formats.traveluav.benchmark_results import EvalEpisodeWriter, write_merged_data
+from aerialvla.formats.traveluav.reader import LogTick
 from aerialvla.kernel.errors import EvalOutputError
 from aerialvla.kernel.hints import hint_at
 from aerialvla.kernel.prompt import ACTION_PREFIX, build_prompt
-from aerialvla.traveluav.benchmark_results import EvalEpisodeWriter, write_merged_data
-from aerialvla.traveluav.reader import LogTick
 from pipeline.atomic import write_json_atomic
 from pipeline.hashing import stable_hash
 

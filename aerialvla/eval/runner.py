@@ -34,7 +34,7 @@ from aerialvla.eval.metrics import navigation_error, policy_metrics, spl_score
 from aerialvla.eval.registry import BASELINES, check_decode, load_policy
 from aerialvla.eval.results import PolicyOutput, folder_name
 from aerialvla.eval.servers import EmbeddedServer
-from aerialvla.inputs import DEFAULT_PRESET, InputSettings
+from aerialvla.formats.inputs import DEFAULT_PRESET, InputSettings
 from aerialvla.kernel.actions import preset as action_space
 from aerialvla.kernel.errors import ConfigError, PolicyFailure, SimulatorError
 from aerialvla.kernel.trajectory import path_length

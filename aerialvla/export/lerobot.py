@@ -36,10 +36,10 @@ import pyarrow.parquet as pq
 from aerialvla import __version__
 from aerialvla.export.source import RunSource, iter_trajectories, open_run
 from aerialvla.export.stats import STAT_KEYS, PixelHistogram, to_json, vector_stats
-from aerialvla.hf_features import parquet_metadata
+from aerialvla.formats.hf_features import parquet_metadata
+from aerialvla.formats.shard_row import COLUMNS, Column, LeRobotFeature
 from aerialvla.kernel.errors import ExportError, ShardFormatError
 from aerialvla.kernel.prompt import build_prompt, task_text
-from aerialvla.shard_row import COLUMNS, Column, LeRobotFeature
 from pipeline.atomic import publish_folder
 
 CODEBASE_VERSION = "v3.0"

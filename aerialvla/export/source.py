@@ -11,10 +11,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from aerialvla.config import config_image_step_s
+from aerialvla.formats.curation_config import config_image_step_s
+from aerialvla.formats.run_manifest import RunManifest, run_file
+from aerialvla.formats.traveluav.splits import SPLIT_FILES
 from aerialvla.kernel.errors import ExportError, ManifestError, ShardFormatError
-from aerialvla.run_manifest import RunManifest, run_file
-from aerialvla.traveluav.splits import SPLIT_FILES
 
 def load_manifest(run: Path) -> RunManifest:
     """RUN/manifest.json, typed and version-checked: the one place an export reads it."""

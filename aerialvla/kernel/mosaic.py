@@ -59,7 +59,7 @@ def mosaic_jpeg(front: np.ndarray, down: np.ndarray, *, size: int, mode: MosaicM
                 channels: Channels = "bgr") -> bytes:
     """The mosaic JPEG exactly as a shard's `image` column holds it: what curation writes for a
     recorded frame and what the closed loop shows the policy for a live one. Pass the views as
-    `aerialvla.traveluav.png.decode_png` gives them (BGR by default; `channels="rgb"` with views
+    `aerialvla.formats.traveluav.png.decode_png` gives them (BGR by default; `channels="rgb"` with views
     decoded as RGB gives the same bytes)."""
     return encode_jpeg(compose(front, down, size=size, mode=mode), quality=quality, channels=channels)
 

@@ -1,4 +1,4 @@
-"""Record one expert episode in the TravelUAV layout (through `aerialvla.traveluav.recording` only).
+"""Record one expert episode in the TravelUAV layout (through `aerialvla.formats.traveluav.recording` only).
 
 The expert flies first, without cameras; only a successful flight (landed, no collision, within
 `MAX_LANDING_ERROR_M` of the target) is rendered and written, so failed attempts cost no
@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from aerialvla.formats.traveluav.layout import IMAGE_EVERY, SceneObjectSpec
+from aerialvla.formats.traveluav.recording import TrajectoryWriter, make_log_record
 from aerialvla.kernel.geometry import quat_from_euler, vec_norm
 from aerialvla.sim.cameras import CAMERA_FOLDERS, load_camera_table
 from aerialvla.sim.catalogue import asset_name, distractors_of
@@ -25,8 +27,6 @@ from aerialvla.sim.planner import NoPathError
 from aerialvla.sim.render import DEPTH_PERSPECTIVE, SCENE, render
 from aerialvla.sim.vehicle import Multirotor
 from aerialvla.sim.world import SceneObject, World
-from aerialvla.traveluav.layout import IMAGE_EVERY, SceneObjectSpec
-from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
 
 MAX_LANDING_ERROR_M = 20.0  # the benchmark's success radius
 IMU_NOISE_STD = 0.005  # rad/s and m/s^2: a little sensor noise, seeded per episode

@@ -42,6 +42,9 @@ from tqdm import tqdm
 from aerialvla.kernel import fdlibm
 from aerialvla.kernel.errors import AerialVLAError
 
+from aerialvla.formats.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_DIR
+from aerialvla.formats.traveluav.reader import list_ticks
+from aerialvla.formats.traveluav.recording import write_split_files
 from aerialvla.sim.catalogue import CATALOGUE, place_targets
 from aerialvla.sim.expert import (
     CLEARANCE_M,
@@ -55,9 +58,6 @@ from aerialvla.sim.maps import DEFAULT_MAPS, shared_world, style_of
 from aerialvla.sim.planner import endpoint_free
 from aerialvla.sim.recorder import EpisodeResult, EpisodeSpec, record_episode
 from aerialvla.sim.world import World
-from aerialvla.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_DIR
-from aerialvla.traveluav.reader import list_ticks
-from aerialvla.traveluav.recording import write_split_files
 from pipeline.atomic import write_json_atomic
 from pipeline.hashing import source_fingerprint
 

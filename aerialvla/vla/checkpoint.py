@@ -7,7 +7,7 @@ A checkpoint folder holds:
   saved with the adapter), the base named in `aerialvla.json` as given;
 - the tokenizer (`tokenizer.json`, `tokenizer_config.json`), `preprocessor_config.json`;
 - `aerialvla.json`: what this toolkit needs to trust and fly it: kind, action preset, the input
-  settings of the curated runs (`aerialvla.inputs`: the closed loop builds its steps with them),
+  settings of the curated runs (`aerialvla.formats.inputs`: the closed loop builds its steps with them),
   the runs' manifest hashes, the training config (with the decode rule the policy flies with),
   step count, parameter counts, validation figures.
 
@@ -26,7 +26,7 @@ from typing import Any
 
 import torch
 
-from aerialvla.inputs import InputSettings
+from aerialvla.formats.inputs import InputSettings
 from aerialvla.kernel.errors import ConfigError
 from aerialvla.policy import CheckpointError, Observation, Policy
 from pipeline.atomic import publish_folder, write_json_atomic

@@ -156,7 +156,7 @@ FIELDS = {f.name for f in dataclasses.fields(TrainConfig)}
 
 def load_config_file(path: Path) -> dict[str, Any]:
     """A TOML or JSON file read as the curation's config files are; it must hold a table."""
-    from aerialvla.config import load_config_file as read_config
+    from aerialvla.formats.curation_config import load_config_file as read_config
 
     data = read_config(path)
     if not isinstance(data, dict):

@@ -1,7 +1,7 @@
 """The training data: curated Parquet shards in, batches out.
 
 - `open_runs`: the runs must be completed curations that pass `validate` and share one action
-  preset and every input setting (`aerialvla.inputs`: the mosaic, the description seed), which
+  preset and every input setting (`aerialvla.formats.inputs`: the mosaic, the description seed), which
   the checkpoint records for the closed loop; every row's labels are read (not its image) and
   every action text must be exactly the form the action codec writes. Row ids are positions in
   (run, shard path, row) order.
@@ -38,13 +38,13 @@ import polars as pl
 import pyarrow.parquet as pq
 import torch
 
-from aerialvla.inputs import SETTINGS, InputSettings
+from aerialvla.formats.inputs import SETTINGS, InputSettings
+from aerialvla.formats.run_manifest import MANIFEST_FILE, RunManifest, run_file
+from aerialvla.formats.shard_row import COLUMNS, Column
+from aerialvla.formats.shard_schema import METADATA_KEY
 from aerialvla.kernel.actions import action_text, parse_action_text
 from aerialvla.kernel.errors import AerialVLAError
 from aerialvla.kernel.mosaic import decode_jpeg_rgb
-from aerialvla.run_manifest import MANIFEST_FILE, RunManifest, run_file
-from aerialvla.shard_row import COLUMNS, Column
-from aerialvla.shard_schema import METADATA_KEY
 from aerialvla.vla.tokenizer import Example
 from pipeline.hashing import sha256_file, stable_hash
 

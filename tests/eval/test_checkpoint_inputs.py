@@ -18,12 +18,12 @@ from aerialvla.cli import app
 from aerialvla.eval.registry import load_policy
 from aerialvla.eval.results import safe_name
 from aerialvla.eval.runner import evaluate
-from aerialvla.inputs import InputSettings
+from aerialvla.formats.inputs import InputSettings
+from aerialvla.formats.traveluav.png import decode_png
 from aerialvla.kernel.mosaic import mosaic_jpeg
 from aerialvla.kernel.prompt import build_prompt
 from aerialvla.kernel.trajectory import choose_description
 from aerialvla.policy import Observation, Policy
-from aerialvla.traveluav.png import decode_png
 from evalkit import tree
 
 WIDE = {"COLUMNS": "250", "TERM": "dumb", "NO_COLOR": "1"}

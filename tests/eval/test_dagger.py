@@ -15,11 +15,11 @@ from evalkit import SEED, TINY
 
 from aerialvla.eval.dagger import DAGGER_FILE, RoundMismatch, RoundSettings, check_episodes, collect, dagger_uuid
 from aerialvla.eval.episodes import select_episodes
+from aerialvla.formats.traveluav.layout import CAMERAS, EXPERT_LABELS_FILE, LOG_DIR, depth_dir
+from aerialvla.formats.traveluav.reader import read_expert_labels
 from aerialvla.kernel.actions import action_text, preset, quantize
 from aerialvla.kernel.errors import ConfigError, LayoutError
 from aerialvla.sim import simulate as sim
-from aerialvla.traveluav.layout import CAMERAS, EXPERT_LABELS_FILE, LOG_DIR, depth_dir
-from aerialvla.traveluav.reader import read_expert_labels
 
 ARGS = dict(round=1, beta=0.5, seed=3)
 

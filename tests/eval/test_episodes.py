@@ -9,11 +9,11 @@ import pytest
 from factory import write_trajectory
 
 from aerialvla.eval.episodes import land_rate, select_episodes
+from aerialvla.formats.traveluav.layout import SCENE_FILE
+from aerialvla.formats.traveluav.reader import read_descriptions, read_log_ticks, read_mark_target, read_scene
 from aerialvla.kernel.errors import LayoutError
 from aerialvla.kernel.geometry import yaw_of
 from aerialvla.kernel.trajectory import choose_description
-from aerialvla.traveluav.layout import SCENE_FILE
-from aerialvla.traveluav.reader import read_descriptions, read_log_ticks, read_mark_target, read_scene
 
 
 def test_a_recording_gives_one_episode_per_test_split_with_its_whole_scene(tiny_source: Path):

@@ -18,8 +18,8 @@ import pytest
 from aerialvla.eval import runner
 from aerialvla.eval.baselines import HintPolicy
 from aerialvla.eval.runner import evaluate
+from aerialvla.formats.traveluav.reader import list_ticks, read_descriptions, read_log_ticks
 from aerialvla.kernel.errors import EvalOutputError
-from aerialvla.traveluav.reader import list_ticks, read_descriptions, read_log_ticks
 from evalkit import script_metrics, tree
 
 POLICIES = ["random", "fixed", "hint", "expert"]

@@ -11,13 +11,13 @@ from evalkit import TARGET, Script, one_building_world, source, yaw_deg
 from aerialvla.eval.client import connect
 from aerialvla.eval.episodes import select_episodes
 from aerialvla.eval.loop import LoopSettings, fly
+from aerialvla.formats.traveluav.png import decode_png
+from aerialvla.formats.traveluav.reader import read_log_ticks, read_mark_target
 from aerialvla.kernel.hints import hint_at
 from aerialvla.kernel.mosaic import mosaic_jpeg
 from aerialvla.kernel.prompt import build_prompt
 from aerialvla.sim.maps import build_world
 from aerialvla.sim.server import SimServer
-from aerialvla.traveluav.png import decode_png
-from aerialvla.traveluav.reader import read_log_ticks, read_mark_target
 
 PAPER = LoopSettings()
 

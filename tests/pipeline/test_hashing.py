@@ -57,13 +57,13 @@ def test_the_curation_stages_do_not_depend_on_the_simulator_the_card_or_the_exec
         for outside in ("aerialvla.datacard", "aerialvla.viz", "aerialvla.cli", "pipeline.runner", "pipeline.run",
                         "pipeline.executors"):
             assert outside not in closure, (stage, outside)
-    assert "aerialvla.traveluav.reader" in source_closure("stages.ingest", roots)
-    assert "aerialvla.mcap_io" in source_closure("stages.shards", roots)  # imported lazily in a function
-    assert "aerialvla.mcap_io" not in source_closure("stages.ingest", roots)
+    assert "aerialvla.formats.traveluav.reader" in source_closure("stages.ingest", roots)
+    assert "aerialvla.formats.mcap_io" in source_closure("stages.shards", roots)  # imported lazily in a function
+    assert "aerialvla.formats.mcap_io" not in source_closure("stages.ingest", roots)
 
 
 # The layout's writers: no stage writes a recording or an evaluation's results.
-WRITERS = ("aerialvla.traveluav.recording", "aerialvla.traveluav.benchmark_results", "aerialvla.traveluav.writing")
+WRITERS = ("aerialvla.formats.traveluav.recording", "aerialvla.formats.traveluav.benchmark_results", "aerialvla.formats.traveluav.writing")
 
 
 def test_no_stage_imports_the_layouts_writers() -> None:
@@ -93,5 +93,5 @@ def test_editing_a_layout_writer_changes_no_stage_fingerprint(monkeypatch, write
 
 def test_editing_the_layout_reader_changes_the_ingests_fingerprint(monkeypatch) -> None:
     before = _stage_fingerprints()
-    _edit(monkeypatch, "aerialvla.traveluav.reader")
+    _edit(monkeypatch, "aerialvla.formats.traveluav.reader")
     assert _stage_fingerprints()["ingest"] != before["ingest"]

@@ -20,7 +20,7 @@ from factory import run_header, test_config as small_views_config
 from gated_stages import control_dir, gated_stages
 from test_determinism import CONFIG, dataset
 
-from aerialvla.config import resolve
+from aerialvla.formats.curation_config import resolve
 from pipeline import parts
 from pipeline.executors import InlineExecutor
 from pipeline.hashing import task_id

@@ -6,16 +6,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from aerialvla.formats.traveluav.layout import CAMERAS, depth_dir
+from aerialvla.formats.traveluav.png import PngHeader, read_png_header
+from aerialvla.formats.traveluav.reader import list_ticks, read_descriptions, read_json, read_mark_target, read_scene
+from aerialvla.formats.traveluav.splits import SPLIT_FILES, read_split_files
 from aerialvla.kernel.geometry import yaw_of
 from aerialvla.sim import simulate as sim
 from aerialvla.sim.catalogue import CATALOGUE, distractors_of
 from aerialvla.sim.expert import PilotProfile
 from aerialvla.sim.maps import DEFAULT_MAPS
 from aerialvla.sim.recorder import EpisodeResult, fly_episode
-from aerialvla.traveluav.layout import CAMERAS, depth_dir
-from aerialvla.traveluav.png import PngHeader, read_png_header
-from aerialvla.traveluav.reader import list_ticks, read_descriptions, read_json, read_mark_target, read_scene
-from aerialvla.traveluav.splits import SPLIT_FILES, read_split_files
 
 # Tiny episodes (starts 20-25 m from the target, 10 m altitude) keep the recording tests fast.
 TINY = sim.EpisodeProfile(

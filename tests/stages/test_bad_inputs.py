@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 from factory import SIZE, view, write_trajectory
 
-from aerialvla.traveluav.layout import CAMERAS
-from aerialvla.traveluav.recording import TrajectoryWriter, write_split_files
+from aerialvla.formats.traveluav.layout import CAMERAS
+from aerialvla.formats.traveluav.recording import TrajectoryWriter, write_split_files
 
 GOOD, BAD = "MapA/good", "MapB/bad"
 FRAMES = (0, 5, 10, 15, 20, 25)

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from factory import write_trajectory
 
+from aerialvla.formats.traveluav.layout import IMAGE_EVERY
+from aerialvla.formats.traveluav.png import decode_png
+from aerialvla.formats.traveluav.recording import TrajectoryWriter, make_log_record
 from aerialvla.kernel.geometry import quat_from_euler
-from aerialvla.traveluav.layout import IMAGE_EVERY
-from aerialvla.traveluav.png import decode_png
-from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
 
 FRAMES = (0, 5, 10, 15, 20, 25)
 

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from factory import SIZE, write_trajectory
 
-from aerialvla.config import yaw_rate_eps
-from aerialvla.traveluav.reader import read_json
+from aerialvla.formats.curation_config import yaw_rate_eps
+from aerialvla.formats.traveluav.reader import read_json
 
 FRAMES = (0, 5, 10, 15, 20, 25)
 CANDIDATES = FRAMES[:-1]  # frame 25 is terminal: LAND, never a straight-flight label

@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 from factory import write_trajectory
 
-from aerialvla.shard_schema import METADATA_KEY, SCHEMA_VERSION
+from aerialvla.formats.shard_schema import METADATA_KEY, SCHEMA_VERSION
 
 
 def test_hints_bearing_hint_and_prompt_per_frame(make_run) -> None:

@@ -10,7 +10,7 @@ from transformers import PreTrainedTokenizerFast
 
 from aerialvla.eval.registry import load_policy
 from aerialvla.eval.runner import spec_options
-from aerialvla.inputs import InputSettings
+from aerialvla.formats.inputs import InputSettings
 from aerialvla.kernel.actions import action_text, parse_action_text
 from aerialvla.kernel.errors import ConfigError
 from aerialvla.kernel.hints import HINTS

@@ -9,9 +9,9 @@ import pytest
 import torch
 from vla_factory import N_FRAMES, TEST_SEEN, TRAJECTORIES, recoded, rewrite_action_text
 
+from aerialvla.formats.run_manifest import RunManifest
+from aerialvla.formats.shard_schema import content_config
 from aerialvla.kernel.mosaic import decode_jpeg_rgb
-from aerialvla.run_manifest import RunManifest
-from aerialvla.shard_schema import content_config
 from aerialvla.vla.data import (
     DatasetError,
     ImageBatches,

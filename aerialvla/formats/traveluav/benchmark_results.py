@@ -13,10 +13,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from aerialvla.formats.traveluav.layout import CAMERAS, DEPTH_SUFFIX, DESCRIPTION_FILE, LOG_DIR, MERGED_FILE
+from aerialvla.formats.traveluav.reader import LogTick
+from aerialvla.formats.traveluav.writing import json_bytes, write_file
 from aerialvla.kernel.errors import LayoutError
-from aerialvla.traveluav.layout import CAMERAS, DEPTH_SUFFIX, DESCRIPTION_FILE, LOG_DIR, MERGED_FILE
-from aerialvla.traveluav.reader import LogTick
-from aerialvla.traveluav.writing import json_bytes, write_file
 
 ORI_INFO_FILE = "ori_info.json"
 

@@ -15,11 +15,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from aerialvla.formats.traveluav.layout import LOG_PERIOD_S, image_step_s
 from aerialvla.kernel.actions import PRESETS, preset
 from aerialvla.kernel.errors import ConfigError
 from aerialvla.kernel.geofilter import YAW_RATE_SOURCES
 from aerialvla.kernel.ranges import number_problem
-from aerialvla.traveluav.layout import LOG_PERIOD_S, image_step_s
 
 DEFAULTS: dict[str, Any] = {
     "name": None,  # dataset name; None -> the source folder's name

@@ -11,7 +11,7 @@ from typing import Any
 
 import pyarrow as pa
 
-from aerialvla.shard_row import COLUMNS, Column, Label
+from aerialvla.formats.shard_row import COLUMNS, Column, Label
 
 LABELS_SCHEMA_NAME = "aerialvla.FrameLabels"
 

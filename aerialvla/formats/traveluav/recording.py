@@ -13,9 +13,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from aerialvla.kernel.depth import encode_depth_uint8
-from aerialvla.kernel.errors import LayoutError
-from aerialvla.traveluav.layout import (
+from aerialvla.formats.traveluav.layout import (
     CAMERAS,
     DESCRIPTION_FILE,
     EXPERT_LABELS_FILE,
@@ -30,8 +28,10 @@ from aerialvla.traveluav.layout import (
     SceneObjectSpec,
     depth_dir,
 )
-from aerialvla.traveluav.splits import SPLIT_FILES
-from aerialvla.traveluav.writing import json_bytes, write_file
+from aerialvla.formats.traveluav.splits import SPLIT_FILES
+from aerialvla.formats.traveluav.writing import json_bytes, write_file
+from aerialvla.kernel.depth import encode_depth_uint8
+from aerialvla.kernel.errors import LayoutError
 
 SCENE_VERSION = 1  # of scene_objects.json
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import pyarrow as pa
 
-from aerialvla.shard_row import COLUMNS, Column
+from aerialvla.formats.shard_row import COLUMNS, Column
 
 SCHEMA_VERSION = 2
 METADATA_KEY = b"aerialvla"
@@ -30,7 +30,7 @@ SHARD_SCHEMA = arrow_schema()
 def content_config(config: Mapping[str, Any]) -> dict[str, Any]:
     """The config without what only describes the dataset (its name, licence): the same data
     curated under another name, or from another folder, gives the same shard bytes."""
-    from aerialvla.config import DESCRIPTIVE_KEYS
+    from aerialvla.formats.curation_config import DESCRIPTIVE_KEYS
 
     return {k: v for k, v in config.items() if k not in DESCRIPTIVE_KEYS}
 

@@ -6,8 +6,8 @@ import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from aerialvla.formats.traveluav.reader import read_json
 from aerialvla.kernel.errors import LayoutError
-from aerialvla.traveluav.reader import read_json
 
 # split name -> file name; the last two are this toolkit's refinements of the benchmark's mixed
 # unseen file (the embedded world writes them; the real download does not have them).

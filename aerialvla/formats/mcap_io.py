@@ -38,8 +38,8 @@ from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC, CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from aerialvla import __version__
+from aerialvla.formats.mcap_labels import LABELS_JSON_SCHEMA, LABELS_SCHEMA_NAME, labels_from_row
 from aerialvla.kernel.errors import FrameIndexError, ShardFormatError
-from aerialvla.mcap_labels import LABELS_JSON_SCHEMA, LABELS_SCHEMA_NAME, labels_from_row
 
 MOSAIC_TOPIC = "/camera/mosaic"
 POSE_TOPIC = "/uav/pose"

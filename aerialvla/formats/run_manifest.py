@@ -218,7 +218,7 @@ def read_run_table(run: Path, name: str, columns: list[str] | None = None) -> pl
 def header(*, name: str, source: str, license: str, splits: str | None, spawn_areas: str | None,
            config: Mapping[str, Any]) -> dict[str, Any]:
     """The curation's part of a run manifest (the engine adds the rest)."""
-    from aerialvla.shard_schema import content_config
+    from aerialvla.formats.shard_schema import content_config
     from pipeline.hashing import stable_hash
 
     return {

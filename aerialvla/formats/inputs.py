@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from aerialvla.config import DEFAULTS, resolve
+from aerialvla.formats.curation_config import DEFAULTS, resolve
 from aerialvla.kernel.errors import ConfigError
 
 DEFAULT_PRESET: str = DEFAULTS["preset"]

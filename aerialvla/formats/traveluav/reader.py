@@ -20,9 +20,7 @@ from typing import Any
 import numpy as np
 import orjson
 
-from aerialvla.kernel.errors import FrameInputError, LayoutError
-from aerialvla.kernel.trajectory import SpawnArea
-from aerialvla.traveluav.layout import (
+from aerialvla.formats.traveluav.layout import (
     CAMERAS,
     DESCRIPTION_FILE,
     EXPERT_LABELS_FILE,
@@ -35,7 +33,9 @@ from aerialvla.traveluav.layout import (
     SceneObjectSpec,
     depth_dir,
 )
-from aerialvla.traveluav.png import decode_png, parse_png_header
+from aerialvla.formats.traveluav.png import decode_png, parse_png_header
+from aerialvla.kernel.errors import FrameInputError, LayoutError
+from aerialvla.kernel.trajectory import SpawnArea
 
 @dataclass(frozen=True)
 class TrajectoryRef:
