@@ -128,7 +128,7 @@ def _context(source: Path | None, out: Path | None, config: Path | None, preset:
     out = out or DEFAULT_RUNS / cfg["name"]
     _check_out_path(out, "--out")
     if card_dir is not None:
-        from aerialvla.datacard import card_folder
+        from aerialvla.tools.datacard import card_folder
 
         _check_out_path(card_folder(card_dir, cfg["name"]), "--card-dir")
     out = out.resolve()
@@ -211,8 +211,8 @@ def curate(
 
     With `--executor ray` the per-trajectory chains and the shard tasks run as Ray tasks, on a Ray
     started here or on the cluster at `--ray-address`; the bytes written are the same."""
-    from aerialvla.datacard import card_folder
     from aerialvla.formats.run_manifest import RunManifest
+    from aerialvla.tools.datacard import card_folder
     from pipeline.run import run_pipeline
     from stages import all_stages
 
@@ -240,7 +240,7 @@ def _write_cards(run: Path, card_dir: Path) -> Path:
     in the project's data_cards/ folder."""
     import shutil
 
-    from aerialvla.datacard import write_data_card
+    from aerialvla.tools.datacard import write_data_card
 
     card = write_data_card(run, run)
     shutil.copytree(run / "plots", card_dir / "plots", dirs_exist_ok=True)
@@ -283,7 +283,7 @@ def inspect(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """What is in a shard, at a glance: container facts, channels or schema, then the content."""
-    from aerialvla.inspect import inspect_file
+    from aerialvla.tools.inspect import inspect_file
 
     if export is not None and frame is None:
         fail("--export needs --frame N")
@@ -295,7 +295,7 @@ def validate(run: Annotated[Path, typer.Argument(help="A run folder written by `
     """Check a run: shard hashes, schemas and count reconciliation (exit 1 on any mismatch, 2 when
     RUN is no run folder at all)."""
     from aerialvla.formats.run_manifest import MANIFEST_FILE
-    from aerialvla.validate import validate_run
+    from aerialvla.tools.validate import validate_run
 
     # bad input (exit 2), not a run that fails the checks (exit 1)
     if not run.exists():
@@ -323,7 +323,7 @@ def viz(
                                                    "Default: the source as the manifest records it, from here.")] = None,
 ) -> None:
     """Write a Rerun recording (.rrd, no viewer needed) of the geometry filter's decisions."""
-    from aerialvla.viz import write_recording
+    from aerialvla.tools.viz import write_recording
 
     if out is not None:  # the default lies in RUN, which the manifest check covers
         _check_out_path(out, "--out", folder=False)
@@ -340,8 +340,8 @@ def card(
     card_dir: Annotated[Optional[Path], typer.Option("--card-dir", help="Default: data_cards/NAME.")] = None,
 ) -> None:
     """Regenerate the data card of a run from its manifest and ledger."""
-    from aerialvla.datacard import card_folder
     from aerialvla.formats.run_manifest import RunManifest
+    from aerialvla.tools.datacard import card_folder
 
     try:
         folder = card_dir or card_folder(DEFAULT_CARDS, RunManifest.load(run).dataset.name)
@@ -440,7 +440,7 @@ def _benchmark_training_run(workers: int, progress: bool) -> Path:
 def _curate_default(source: Path, run: Path, workers: int, progress: bool, *, card_dir: Path | None = None) -> Path:
     """Curate `source` into `run` with the default config (completed stages are skipped); its card
     beside it, and copied into `card_dir` when given."""
-    from aerialvla.datacard import write_data_card
+    from aerialvla.tools.datacard import write_data_card
     from pipeline.run import run_pipeline
     from stages import all_stages
 

@@ -26,7 +26,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from aerialvla.export.lerobot import export_lerobot
-from aerialvla.validate import validate_run
+from aerialvla.tools.validate import validate_run
 
 CLI = [sys.executable, "-m", "aerialvla.cli"]
 

@@ -20,7 +20,7 @@ import pytest
 from factory import run_header, test_config
 
 from aerialvla.formats.curation_config import resolve
-from aerialvla.validate import validate_run
+from aerialvla.tools.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
 from pipeline.run import RunReport, run_pipeline
 from pipeline.stage import RunContext

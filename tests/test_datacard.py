@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from aerialvla.datacard import size_category, write_data_card
+from aerialvla.tools.datacard import size_category, write_data_card
 from conftest_audit import EPS, RUN_FINGERPRINT, STAGE_FINGERPRINTS, make_run
 
 yaml = pytest.importorskip("yaml")  # pyyaml comes with huggingface_hub; it parses the card as the Hub does

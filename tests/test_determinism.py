@@ -58,7 +58,7 @@ def test_worker_count_does_not_change_any_byte(make_run) -> None:
 def test_source_location_does_not_change_any_byte(make_run, tmp_path: Path) -> None:
     """The same source in another folder (moved or copied with its timestamps): identical shards,
     ledger, manifest and data card, and a rerun on the moved source re-runs nothing."""
-    from aerialvla.datacard import write_data_card
+    from aerialvla.tools.datacard import write_data_card
 
     here = make_run(dataset, config=CONFIG, out="here")
     elsewhere = tmp_path / "somewhere" / "else" / "src"  # same folder name, another place

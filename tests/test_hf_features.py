@@ -8,11 +8,11 @@ import pyarrow as pa
 import pytest
 import yaml
 
-from aerialvla.datacard import shard_features_yaml
 from aerialvla.export.lerobot import features
 from aerialvla.formats.hf_features import feature_json, parquet_metadata
 from aerialvla.formats.shard_row import LEROBOT_IMAGE
 from aerialvla.formats.shard_schema import SHARD_SCHEMA
+from aerialvla.tools.datacard import shard_features_yaml
 
 datasets = pytest.importorskip("datasets")
 from datasets import Features, Image, List, Value  # noqa: E402

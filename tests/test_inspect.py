@@ -9,7 +9,7 @@ import pytest
 from shard_rows import SHARD_METADATA, make_rows, write_parquet
 
 from aerialvla.formats.mcap_io import McapShardWriter
-from aerialvla.inspect import inspect_file
+from aerialvla.tools.inspect import inspect_file
 
 # Expected content of make_rows(), counted by hand from its table (not by the code under test).
 HINTS = {"straight ahead": 5, "forward-left": 2, "": 1, "forward-right": 1, "to your right": 1}

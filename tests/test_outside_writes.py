@@ -18,7 +18,7 @@ from aerialvla.cli import app
 from aerialvla.formats.run_manifest import run_file
 from aerialvla.kernel.errors import ManifestError
 from aerialvla.sim.maps import MapNameError, build_world, check_map_name
-from aerialvla.validate import validate_run
+from aerialvla.tools.validate import validate_run
 
 WIDE = {"COLUMNS": "250", "TERM": "dumb", "NO_COLOR": "1"}
 

@@ -21,7 +21,7 @@ from factory import write_trajectory
 
 from aerialvla.formats.mcap_io import read_mcap_summary
 from aerialvla.formats.traveluav.recording import write_split_files
-from aerialvla.validate import validate_run
+from aerialvla.tools.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
 from stages import STAGE_ORDER
 

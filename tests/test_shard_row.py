@@ -10,11 +10,11 @@ import pyarrow as pa
 import pytest
 from shard_rows import make_rows
 
-from aerialvla.datacard import shard_features_yaml, shard_fields
 from aerialvla.export.lerobot import features
 from aerialvla.formats.mcap_labels import LABELS_JSON_SCHEMA, LabelRecord
 from aerialvla.formats.shard_row import COLUMNS, Column, FeaturePart, Label, LeRobotFeature
 from aerialvla.formats.shard_schema import SHARD_SCHEMA, arrow_schema
+from aerialvla.tools.datacard import shard_features_yaml, shard_fields
 from aerialvla.vla.data import loader_columns
 from stages import STAGE_ORDER
 from stages.shards import stage_columns

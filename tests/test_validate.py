@@ -6,7 +6,7 @@ from pathlib import Path
 
 from curated_run import curate
 
-from aerialvla.validate import validate_run
+from aerialvla.tools.validate import validate_run
 
 
 def test_a_truncated_parquet_shard_with_an_mcap_twin_is_reported_not_raised(tmp_path: Path) -> None:

@@ -11,7 +11,7 @@ import pytest
 from rerun.chunk import RrdReader
 
 from aerialvla.kernel.errors import LayoutError
-from aerialvla.viz import reason_text, write_recording
+from aerialvla.tools.viz import reason_text, write_recording
 from conftest_audit import EXPLANATIONS, TRAJ_A, TRAJ_B, make_run
 
 A, B = "/world/TestMap/aaaa-1111", "/world/TestMap/bbbb-2222"

@@ -61,7 +61,7 @@ def splits_with_shards(manifest: RunManifest) -> list[str]:
 
 def open_run(run: Path, splits: Sequence[str] | None = None) -> RunSource:
     """The run, checked as `validate` checks it; `splits` None means every split with shards."""
-    from aerialvla.validate import validate_run
+    from aerialvla.tools.validate import validate_run
 
     run = Path(run)
     if not run.is_dir():

@@ -12,7 +12,7 @@ from typing import Any
 
 import matplotlib.style
 
-from aerialvla.datacard import _figure, _png, _table
+from aerialvla.tools.datacard import _figure, _png, _table
 from pipeline.atomic import write_bytes_atomic
 
 PLOT = "plots/loss.png"

@@ -104,7 +104,7 @@ def run_identity(manifest: RunManifest) -> str:
 
 def open_runs(runs: Sequence[Path]) -> ShardIndex:
     """Check and index the curated runs (see the module docstring)."""
-    from aerialvla.validate import validate_run
+    from aerialvla.tools.validate import validate_run
 
     if not runs:
         raise DatasetError("no run folder given")

@@ -54,7 +54,7 @@ def test_the_curation_stages_do_not_depend_on_the_simulator_the_card_or_the_exec
         closure = source_closure(f"stages.{stage}", roots)
         assert f"stages.{stage}" in closure and "pipeline.parts" in closure
         assert not [m for m in closure if m.startswith("aerialvla.sim")], stage
-        for outside in ("aerialvla.datacard", "aerialvla.viz", "aerialvla.cli", "pipeline.runner", "pipeline.run",
+        for outside in ("aerialvla.tools.datacard", "aerialvla.tools.viz", "aerialvla.cli", "pipeline.runner", "pipeline.run",
                         "pipeline.executors"):
             assert outside not in closure, (stage, outside)
     assert "aerialvla.formats.traveluav.reader" in source_closure("stages.ingest", roots)
