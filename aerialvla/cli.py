@@ -164,7 +164,7 @@ def _check_executor(executor: str, ray_address: str | None, ray_root: Path | Non
 def _open_executor(executor: str, workers: int | None, ray_address: str | None, ray_retries: int, ray_timeout: float,
                    ray_root: Path | None, ctx: Any, stages: Any) -> Any:
     from pipeline.executors import open_executor
-    from pipeline.run import stage_modules
+    from pipeline.run_pipeline import stage_modules
 
     root = ray_root.resolve() if ray_root is not None else None
     if root is not None:
@@ -181,8 +181,8 @@ def _run_errors() -> tuple[type[Exception], ...]:
     """The failures a run reports in one line: bad input, an executor that cannot run, tasks that failed."""
     from pipeline.executors import ExecutorError
     from pipeline.parts import StageOrderError
-    from pipeline.run import ReconciliationError
-    from pipeline.runner import TaskFailedError, WorkerMismatchError
+    from pipeline.run_pipeline import ReconciliationError
+    from pipeline.run_stage import TaskFailedError, WorkerMismatchError
 
     return AerialVLAError, ExecutorError, ReconciliationError, StageOrderError, TaskFailedError, WorkerMismatchError
 
@@ -213,7 +213,7 @@ def curate(
     started here or on the cluster at `--ray-address`; the bytes written are the same."""
     from aerialvla.formats.run_manifest import RunManifest
     from aerialvla.tools.datacard import card_folder
-    from pipeline.run import run_pipeline
+    from pipeline.run_pipeline import run_pipeline
     from stages import all_stages
 
     try:
@@ -255,7 +255,7 @@ def _make_stage_command(name: str) -> None:
         executor: ExecutorOpt = "local", ray_address: RayAddressOpt = None, ray_retries: RayRetriesOpt = DEFAULT_RETRIES,
         ray_timeout: RayTimeoutOpt = DEFAULT_CONNECT_TIMEOUT_S, ray_root: RayRootOpt = None, quiet: QuietOpt = False,
     ) -> None:
-        from pipeline.run import run_pipeline
+        from pipeline.run_pipeline import run_pipeline
         from stages import all_stages
 
         try:
@@ -441,7 +441,7 @@ def _curate_default(source: Path, run: Path, workers: int, progress: bool, *, ca
     """Curate `source` into `run` with the default config (completed stages are skipped); its card
     beside it, and copied into `card_dir` when given."""
     from aerialvla.tools.datacard import write_data_card
-    from pipeline.run import run_pipeline
+    from pipeline.run_pipeline import run_pipeline
     from stages import all_stages
 
     ctx, header = _context(source, run, None, None, None, None, None, progress)
@@ -533,7 +533,6 @@ def train(
     (`aerialvla-data torchrun ... train ...`), each process is one rank of a data-parallel run
     (docs/distributed-training.md)."""
     from aerialvla.kernel.actions import AXES
-    from aerialvla.vla.config import load_config_file, resolve
     from aerialvla.vla.distributed import (
         LOST_PEERS_EXIT,
         DistributedError,
@@ -542,6 +541,7 @@ def train(
         world_from_env,
     )
     from aerialvla.vla.training import train as run_training
+    from aerialvla.vla.training_config import load_config_file, resolve
 
     try:
         world = world_from_env(collective_timeout)
@@ -737,8 +737,8 @@ def eval_command(
     OUT/POLICY/results. Finished episodes are reused when nothing changed; an interrupted
     evaluation resumes. Exit 1 when an episode ended in error (simulator lost twice, policy raised)."""
     from aerialvla.eval.client import client_package, parse_address
+    from aerialvla.eval.evaluate import evaluate
     from aerialvla.eval.registry import BASELINES, check_spec
-    from aerialvla.eval.runner import evaluate
     from aerialvla.kernel.actions import preset as action_space
 
     specs = list(policy) if policy else list(BASELINES) + (

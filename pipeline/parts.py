@@ -1,12 +1,13 @@
 """Part and sidecar storage: the one module that knows where a task's results live and how they
-are written and read. The runner writes through it, the stage contract reads through it.
+are written and read. The stage runner (`pipeline.run_stage`) writes through it, the stage contract
+reads through it.
 
     RUN/stages/<stage>/parts/<task>.arrow     the part: the fate of every record the task received
                                               (Arrow IPC: written and read at memory speed; the
                                               run's user-facing tables are Parquet)
     RUN/stages/<stage>/parts/<task>.json      its sidecar: fingerprint, the part's size and sha256,
                                               fate counts, the task's summary
-    RUN/stages/<stage>/manifest.json, _SUCCESS   written by the runner when the stage completes
+    RUN/stages/<stage>/manifest.json, _SUCCESS   written by the stage runner when the stage completes
 
 A part is committed in this order: bytes to a temporary file, fsync, rename, then the sidecar
 (temporary + rename, no fsync). A sidecar therefore always names a complete part, and a lost

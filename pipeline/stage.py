@@ -80,7 +80,7 @@ class RunContext:
 
 @dataclass
 class TaskResult:
-    """What a task reports back: its part (committed by the runner) and a JSON-able summary."""
+    """What a task reports back: its part (committed by the stage runner) and a JSON-able summary."""
 
     part: pl.DataFrame
     summary: dict[str, Any] = field(default_factory=dict)

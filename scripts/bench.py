@@ -90,7 +90,7 @@ def run_floor(source: Path, workers: int, decoder: str) -> tuple[int, float, flo
 def run_pipeline_in_process(source: Path, out: Path, workers: int) -> tuple[dict, float, float]:
     """The curation itself (every stage, ledger, manifest): no interpreter start-up, no card."""
     from aerialvla.formats.curation_config import resolve
-    from pipeline.run import run_pipeline
+    from pipeline.run_pipeline import run_pipeline
     from pipeline.stage import RunContext
     from stages import all_stages
 

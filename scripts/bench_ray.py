@@ -39,7 +39,7 @@ TRIVIAL_JOBS = 400
 
 def _executor(kind: str, workers: int, temp_dir: str):
     from pipeline.executors import ProcessExecutor
-    from pipeline.run import stage_modules
+    from pipeline.run_pipeline import stage_modules
     from stages import all_stages
 
     if kind == "local":
@@ -89,7 +89,7 @@ def per_task(ex) -> tuple[float, float]:
 def curate(ex, source: Path, out: Path) -> tuple[int, float, float, dict[str, str]]:
     """(frames, wall seconds, CPU seconds, shard path -> sha256) of one fresh curation."""
     from aerialvla.formats.curation_config import resolve
-    from pipeline.run import run_pipeline
+    from pipeline.run_pipeline import run_pipeline
     from pipeline.stage import RunContext
     from stages import all_stages
 

@@ -103,11 +103,11 @@ def bench_loader(run: Path, source: Path, workers: int) -> None:
 
 
 def bench_features(run: Path, workers: int, out: Path) -> None:
-    from aerialvla.vla.config import resolve
     from aerialvla.vla.data import open_runs
     from aerialvla.vla.features import cached_features
     from aerialvla.vla.model import compact_model
     from aerialvla.vla.tokenizer import build_tokenizer
+    from aerialvla.vla.training_config import resolve
 
     index = open_runs([run])
     model, pre = compact_model(resolve({}), build_tokenizer(index.labels.get_column("prompt").unique().sort().to_list()))
@@ -122,9 +122,9 @@ def bench_training(run: Path, steps: int, tmp: Path) -> None:
     """The real optimizer step (`Trainer.step`: collate, loss, backward, clipping, AdamW, warm-up and
     cosine schedule) on one fixed batch of training rows; the efficientnet tower's cached features
     are random (their values do not change the cost), the siglip tower's pixels decoded once."""
-    from aerialvla.vla.config import resolve
     from aerialvla.vla.data import RowReader, open_runs
     from aerialvla.vla.training import Trainer, _optimizer, lr_factor
+    from aerialvla.vla.training_config import resolve
 
     index = open_runs([run])
     print(f"[training step (Trainer.step), batch 64, {steps} steps after 3 warm-up]")
@@ -161,10 +161,10 @@ def bench_policy(run: Path, checkpoint: Path | None, tmp: Path, n: int) -> None:
     from aerialvla.eval.registry import load_policy
     from aerialvla.policy import Observation
     from aerialvla.vla.checkpoint import save_checkpoint
-    from aerialvla.vla.config import resolve
     from aerialvla.vla.data import open_runs
     from aerialvla.vla.model import compact_model
     from aerialvla.vla.tokenizer import build_tokenizer
+    from aerialvla.vla.training_config import resolve
 
     index = open_runs([run])
     if checkpoint is None:  # the default architecture, untrained: latency does not depend on the weights
@@ -197,7 +197,7 @@ def main() -> None:
     from aerialvla.formats.curation_config import resolve as curation_config
     from aerialvla.formats.run_manifest import header
     from aerialvla.sim.simulate import default_recording
-    from pipeline.run import run_pipeline
+    from pipeline.run_pipeline import run_pipeline
     from pipeline.stage import RunContext
     from stages import all_stages
 

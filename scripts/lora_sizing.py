@@ -46,8 +46,8 @@ def lora_count(lm: torch.nn.Module, r: int) -> int:
     """r x (in + out) for every projection the `--base` path adapts (model.lora_target_pattern)."""
     import re
 
-    from aerialvla.vla.config import TrainConfig
     from aerialvla.vla.model import lora_target_pattern
+    from aerialvla.vla.training_config import TrainConfig
 
     pattern = re.compile(lora_target_pattern(TrainConfig().lora_modules))
     return sum(r * (m.in_features + m.out_features) for n, m in lm.named_modules()

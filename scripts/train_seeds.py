@@ -22,10 +22,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from aerialvla.eval.runner import evaluate  # noqa: E402
+from aerialvla.eval.evaluate import evaluate  # noqa: E402
 from aerialvla.sim.simulate import evaluation_recording  # noqa: E402
-from aerialvla.vla.config import load_config_file, resolve  # noqa: E402
 from aerialvla.vla.training import train  # noqa: E402
+from aerialvla.vla.training_config import load_config_file, resolve  # noqa: E402
 
 SPLITS = ("test_seen", "test_unseen_object", "test_unseen_map")
 

@@ -13,11 +13,11 @@ if TYPE_CHECKING:
 # stage name -> "module:class", in the order the stages run
 _REGISTRY = {
     "ingest": "stages.ingest:IngestStage",
-    "mosaic": "stages.mosaic:MosaicStage",
-    "hints": "stages.hints:HintsStage",
-    "geofilter": "stages.geofilter:GeofilterStage",
-    "binning": "stages.binning:BinningStage",
-    "shards": "stages.shards:ShardsStage",
+    "mosaic": "stages.compose_mosaic:MosaicStage",
+    "hints": "stages.derive_hints:HintsStage",
+    "geofilter": "stages.filter_geometry:GeofilterStage",
+    "binning": "stages.bin_actions:BinningStage",
+    "shards": "stages.write_shards:ShardsStage",
 }
 STAGE_ORDER: tuple[str, ...] = tuple(_REGISTRY)
 

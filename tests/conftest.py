@@ -22,7 +22,7 @@ from factory import run_header, test_config
 from aerialvla.formats.curation_config import resolve
 from aerialvla.tools.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
-from pipeline.run import RunReport, run_pipeline
+from pipeline.run_pipeline import RunReport, run_pipeline
 from pipeline.stage import RunContext
 from stages import STAGE_ORDER, all_stages
 

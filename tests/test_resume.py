@@ -192,7 +192,7 @@ def test_changing_mosaic_quality_reruns_what_reads_the_mosaic(make_run) -> None:
 
 
 def test_a_code_change_in_one_stage_reruns_that_stage_to_the_same_bytes(make_run, monkeypatch) -> None:
-    from stages.mosaic import MosaicStage
+    from stages.compose_mosaic import MosaicStage
 
     first = make_run(three)
     hashes = first.shard_hashes()

@@ -17,7 +17,7 @@ from aerialvla.formats.shard_schema import SHARD_SCHEMA, arrow_schema
 from aerialvla.tools.datacard import shard_features_yaml, shard_fields
 from aerialvla.vla.data import loader_columns
 from stages import STAGE_ORDER
-from stages.shards import stage_columns
+from stages.write_shards import stage_columns
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "run-layout.md"
 

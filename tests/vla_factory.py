@@ -122,14 +122,14 @@ def write_tiny_base(folder: Path) -> Path:
 
 def tiny_base_config(base: Path, **overrides: Any) -> Any:
     """The --base preset on the tiny base, sized for seconds."""
-    from aerialvla.vla.config import resolve
+    from aerialvla.vla.training_config import resolve
 
     return resolve({"base": str(base), "batch_size": 8, "micro_batch_size": 4, "epochs": 1.0, "workers": 0,
                     "val_fraction": 0.2, **overrides}, base=True)
 
 
 def tiny_config(**overrides: Any) -> Any:
-    from aerialvla.vla.config import resolve
+    from aerialvla.vla.training_config import resolve
 
     return resolve({**TINY, **overrides})
 

@@ -2,6 +2,6 @@
 benchmark does (NE, SR, OSR, SPL), writing results in the benchmark's own layout.
 
 episodes (what is flown) -> client (public AirSim RPC) -> control (the two control modes) ->
-loop (one episode) -> runner (workers, resume, faults) -> results / metrics / report / rrd;
+loop (one episode) -> evaluate (workers, resume, faults) -> results / metrics / report / rrd;
 registry (`load_policy`) builds the policies a spec names: baselines, expert, or a checkpoint.
 """

@@ -37,8 +37,8 @@ from aerialvla.kernel.actions import LAND, action_text, preset as action_space, 
 from aerialvla.kernel.geometry import world_to_heading, wrap_angle, yaw_of
 from aerialvla.policy import Episode, Observation, Policy, PolicySpecError
 from aerialvla.sim.catalogue import object_from_asset
-from aerialvla.sim.expert import CLEARANCE_M, CLIMB_STEP_M, COLUMN_CLEARANCE_M, GRID_RES_M
 from aerialvla.sim.maps import shared_world
+from aerialvla.sim.pilot import CLEARANCE_M, CLIMB_STEP_M, COLUMN_CLEARANCE_M, GRID_RES_M
 from aerialvla.sim.planner import NoPathError, plan_path
 from aerialvla.sim.world import World
 

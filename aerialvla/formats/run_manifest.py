@@ -1,7 +1,7 @@
 """The run manifest (RUN/manifest.json), typed: what the data card, the viewer, `validate` and the
 CLI read instead of string keys, with a schema-version check.
 
-Written as JSON by the engine (`pipeline.run`: stages, stage order, totals, code fingerprint) and
+Written as JSON by the engine (`pipeline.run_pipeline`: stages, stage order, totals, code fingerprint) and
 the curation (`header`: toolkit, dataset, preset, config; the stages' summaries: hints, bins,
 clips, LAND count, geofilter, shards, splits, trajectories).
 """
@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from aerialvla import __version__
 from aerialvla.kernel.errors import ManifestError, RunTableError
-from pipeline.run import MANIFEST_FILE  # the engine's name (re-exported: readers import it from here)
+from pipeline.run_pipeline import MANIFEST_FILE  # the engine's name (re-exported: readers import it from here)
 
 if TYPE_CHECKING:
     import polars as pl

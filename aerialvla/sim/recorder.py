@@ -22,7 +22,7 @@ from aerialvla.formats.traveluav.recording import TrajectoryWriter, make_log_rec
 from aerialvla.kernel.geometry import quat_from_euler, vec_norm
 from aerialvla.sim.cameras import CAMERA_FOLDERS, load_camera_table
 from aerialvla.sim.catalogue import asset_name, distractors_of
-from aerialvla.sim.expert import Expert, Flight, Pilot
+from aerialvla.sim.pilot import Expert, Flight, Pilot
 from aerialvla.sim.planner import NoPathError
 from aerialvla.sim.render import DEPTH_PERSPECTIVE, SCENE, render
 from aerialvla.sim.vehicle import Multirotor

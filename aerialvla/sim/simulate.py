@@ -46,7 +46,8 @@ from aerialvla.formats.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_DIR
 from aerialvla.formats.traveluav.reader import list_ticks
 from aerialvla.formats.traveluav.recording import write_split_files
 from aerialvla.sim.catalogue import CATALOGUE, place_targets
-from aerialvla.sim.expert import (
+from aerialvla.sim.maps import DEFAULT_MAPS, shared_world, style_of
+from aerialvla.sim.pilot import (
     CLEARANCE_M,
     COLUMN_CLEARANCE_M,
     GRID_RES_M,
@@ -54,7 +55,6 @@ from aerialvla.sim.expert import (
     PilotProfile,
     city_altitude_cap,
 )
-from aerialvla.sim.maps import DEFAULT_MAPS, shared_world, style_of
 from aerialvla.sim.planner import endpoint_free
 from aerialvla.sim.recorder import EpisodeResult, EpisodeSpec, record_episode
 from aerialvla.sim.world import World

@@ -29,7 +29,7 @@ from aerialvla.kernel.actions import AXES, N_BINS, preset
 from aerialvla.kernel.geofilter import FilterParams
 from aerialvla.kernel.hints import HINTS
 from pipeline.atomic import write_bytes_atomic
-from pipeline.run import LEDGER_FILE
+from pipeline.run_pipeline import LEDGER_FILE
 
 PLOT_DIR = "plots"
 # Hugging Face's size_categories buckets, by upper bound (exclusive).

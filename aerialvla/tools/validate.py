@@ -88,7 +88,7 @@ def _check_shard(run: Path, rec: ShardRecord, path: Path) -> list[str]:
 
 
 def _check_counts(run: Path, manifest: RunManifest) -> list[str]:
-    from pipeline.run import LEDGER_FILE, ReconciliationError, reconcile
+    from pipeline.run_pipeline import LEDGER_FILE, ReconciliationError, reconcile
 
     out = []
     try:

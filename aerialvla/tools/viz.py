@@ -30,7 +30,7 @@ from aerialvla.kernel.geometry import body_to_world, quat_from_euler
 from pipeline.atomic import write_atomic
 from pipeline.hashing import task_id
 from pipeline.parts import part_path, read_parts
-from pipeline.run import LEDGER_FILE
+from pipeline.run_pipeline import LEDGER_FILE
 
 APP_ID = "aerialvla-data"
 FATE_COLOURS = {

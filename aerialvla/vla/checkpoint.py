@@ -125,9 +125,9 @@ def _check_sizes(folder: Path, config: dict[str, Any], meta: dict[str, Any]) -> 
     other model is built; from_pretrained would otherwise fill any part the file leaves out with
     transformers' defaults (a 7B language model, a CLIP tower). The vocabulary is checked against
     the tokenizer once it is loaded."""
-    from aerialvla.vla.config import IMAGE_SIZE
     from aerialvla.vla.model import MAX_POSITIONS
     from aerialvla.vla.tower import MODEL_TYPE
+    from aerialvla.vla.training_config import IMAGE_SIZE
 
     tc = meta.get("training_config")
     if not isinstance(tc, dict):

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from aerialvla.vla.config import TrainConfig
+from aerialvla.vla.training_config import TrainConfig
 
 DAGGER_DATA = Path("data/dagger")
 RUNS = Path("runs")

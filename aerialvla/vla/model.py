@@ -35,9 +35,9 @@ from transformers.modeling_outputs import BaseModelOutputWithPooling
 
 from aerialvla.kernel.errors import AerialVLAError
 from aerialvla.kernel.prompt import IMAGE_TOKEN
-from aerialvla.vla.config import IMAGE_SIZE, TrainConfig
 from aerialvla.vla.data import ImagePreprocessor
 from aerialvla.vla.tower import IMAGE_MEAN, IMAGE_STD, EfficientNetLiteTowerConfig
+from aerialvla.vla.training_config import IMAGE_SIZE, TrainConfig
 
 MAX_POSITIONS = 512
 PROJECTOR = "multi_modal_projector"

@@ -48,7 +48,6 @@ from aerialvla import __version__
 from aerialvla.kernel.errors import AerialVLAError
 from aerialvla.vla.card import write_card
 from aerialvla.vla.checkpoint import save_checkpoint
-from aerialvla.vla.config import TrainConfig
 from aerialvla.vla.data import (
     ImageBatches,
     RowReader,
@@ -79,6 +78,7 @@ from aerialvla.vla.model import (
     weighted_loss,
 )
 from aerialvla.vla.tokenizer import Example, ExampleEncoder, build_tokenizer
+from aerialvla.vla.training_config import TrainConfig
 from aerialvla.vla.validation import majority, validate
 from pipeline.atomic import remove_stale_temps, write_bytes_atomic, write_json_atomic
 

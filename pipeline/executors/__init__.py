@@ -1,4 +1,4 @@
-"""Executors: where the runner's jobs run (the contract: `base.py`).
+"""Executors: where the stage runner's jobs run (the contract: `base.py`).
 
 `open_executor(name, ...)` builds one by name: "local" (the default, `local.py`) or "ray"
 (`ray.py`, an optional extra imported only when asked for).

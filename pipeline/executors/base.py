@@ -1,13 +1,14 @@
-"""The executor contract: where the runner's jobs run. Stages never know which executor runs them.
+"""The executor contract: where the stage runner's jobs run. Stages never know which executor runs them.
 
 The contract every executor keeps (a distributed one included):
 - `imap_unordered(fn, jobs)` runs `fn(*job)` for each job and yields `(index, result)` as jobs
-  finish, in any order; the runner puts results back in task order, so output bytes never depend
-  on the executor or its worker count. An exception raised by a job propagates from the iterator.
+  finish, in any order; the stage runner puts results back in task order, so output bytes never
+  depend on the executor or its worker count. An exception raised by a job propagates from the
+  iterator.
 - `fn` and every job are picklable; a job reads the source and writes only under the run folder
   (both paths every worker must see) and returns a small JSON-able result (the task sidecars).
 - A job commits its own parts before returning (`pipeline.parts.wait_for_commits`), so when the
-  runner holds a result, the files it names are on disk.
+  stage runner holds a result, the files it names are on disk.
 - `preload` names modules the workers import once, up front (the stage modules).
 - `close()` releases the workers; executors are context managers.
 - A job that fails is retried where the executor can (Ray: worker crash or exception); the other

@@ -1,4 +1,4 @@
-"""The Ray executor: the runner's jobs as Ray Core tasks, on a Ray started here or on a cluster.
+"""The Ray executor: the stage runner's jobs as Ray Core tasks, on a Ray started here or on a cluster.
 
 Ray Core rather than Ray Data: a job is already a coarse task (one trajectory through the chained
 stages, or one shard) that reads the source, commits its own parts on the shared filesystem and

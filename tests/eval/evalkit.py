@@ -17,7 +17,7 @@ from aerialvla.eval.episodes import EpisodeSource
 from aerialvla.kernel.geometry import quat_from_euler, yaw_of
 from aerialvla.policy import Observation, Policy, SceneObjectSpec
 from aerialvla.sim import simulate as sim
-from aerialvla.sim.expert import PilotProfile
+from aerialvla.sim.pilot import PilotProfile
 from aerialvla.sim.world import Box, World
 
 # Tiny episodes (starts 20-25 m from the target, 10 m cruise) keep the flights short.

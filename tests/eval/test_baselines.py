@@ -3,8 +3,8 @@
 import pytest
 
 from aerialvla.eval.baselines import FIXED_BINS, default_land_rate, make_baseline
+from aerialvla.eval.evaluate import spec_options
 from aerialvla.eval.registry import load_policy
-from aerialvla.eval.runner import spec_options
 from aerialvla.kernel.actions import parse_action_text
 from aerialvla.policy import CheckpointError, Episode, Observation, PolicySpecError
 

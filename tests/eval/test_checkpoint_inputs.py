@@ -15,9 +15,9 @@ from typer.testing import CliRunner
 from vla_factory import RUN_CONFIG, TINY, make_run, tiny_config
 
 from aerialvla.cli import app
+from aerialvla.eval.evaluate import evaluate
 from aerialvla.eval.registry import load_policy
 from aerialvla.eval.results import safe_name
-from aerialvla.eval.runner import evaluate
 from aerialvla.formats.inputs import InputSettings
 from aerialvla.formats.traveluav.png import decode_png
 from aerialvla.kernel.mosaic import mosaic_jpeg

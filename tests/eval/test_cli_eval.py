@@ -17,7 +17,7 @@ from rerun.chunk import RrdReader
 from typer.testing import CliRunner
 
 from aerialvla.cli import app
-from aerialvla.eval import runner
+from aerialvla.eval import evaluate as evaluation
 from aerialvla.kernel.errors import SimulatorLost
 
 WIDE = {"COLUMNS": "250", "TERM": "dumb", "NO_COLOR": "1"}
@@ -108,7 +108,7 @@ def test_an_episode_in_error_exits_1(tiny_source: Path, tmp_path: Path, monkeypa
     def lost(*args, **kwargs):
         raise SimulatorLost("the AirSim server at 127.0.0.1:9 stopped answering (test)")
 
-    monkeypatch.setattr(runner, "fly", lost)
+    monkeypatch.setattr(evaluation, "fly", lost)
     r = invoke("--source", tiny_source, "--out", tmp_path / "out", "--policy", "hint", "--splits", "test_seen",
                "--workers", "1", "--quiet")  # in this process, where the patch applies
     assert r.exit_code == 1 and "Traceback" not in r.output

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from evalkit import tree
 
-from aerialvla.eval.runner import evaluate
+from aerialvla.eval.evaluate import evaluate
 
 
 def children(pid: int) -> list[int]:

@@ -19,7 +19,7 @@ from typing import ClassVar
 from pipeline import parts
 from pipeline.stage import RunContext, Stage, Task, TaskResult
 from stages import all_stages
-from stages.mosaic import MosaicStage
+from stages.compose_mosaic import MosaicStage
 
 
 def control_dir(out_dir: Path) -> Path:

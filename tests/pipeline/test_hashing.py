@@ -48,17 +48,22 @@ def test_fingerprint_changes_with_what_the_stage_imports_only(toy: Path) -> None
     assert after != before and len(after) == 16
 
 
+def _module(stage: str) -> str:
+    """The module defining a stage (named for what the stage does: `stages.filter_geometry` for `geofilter`)."""
+    return type(get_stage(stage)).__module__
+
+
 def test_the_curation_stages_do_not_depend_on_the_simulator_the_card_or_the_executors() -> None:
     roots = ("stages", "aerialvla", "pipeline")
     for stage in ("ingest", "mosaic", "hints", "geofilter", "binning", "shards"):
-        closure = source_closure(f"stages.{stage}", roots)
-        assert f"stages.{stage}" in closure and "pipeline.parts" in closure
+        closure = source_closure(_module(stage), roots)
+        assert _module(stage) in closure and "pipeline.parts" in closure
         assert not [m for m in closure if m.startswith("aerialvla.sim")], stage
-        for outside in ("aerialvla.tools.datacard", "aerialvla.tools.viz", "aerialvla.cli", "pipeline.runner", "pipeline.run",
+        for outside in ("aerialvla.tools.datacard", "aerialvla.tools.viz", "aerialvla.cli", "pipeline.run_stage", "pipeline.run_pipeline",
                         "pipeline.executors"):
             assert outside not in closure, (stage, outside)
     assert "aerialvla.formats.traveluav.reader" in source_closure("stages.ingest", roots)
-    assert "aerialvla.formats.mcap_io" in source_closure("stages.shards", roots)  # imported lazily in a function
+    assert "aerialvla.formats.mcap_io" in source_closure("stages.write_shards", roots)  # imported lazily in a function
     assert "aerialvla.formats.mcap_io" not in source_closure("stages.ingest", roots)
 
 
@@ -68,7 +73,7 @@ WRITERS = ("aerialvla.formats.traveluav.recording", "aerialvla.formats.traveluav
 
 def test_no_stage_imports_the_layouts_writers() -> None:
     for stage in STAGE_ORDER:
-        closure = source_closure(f"stages.{stage}", ("stages", "aerialvla", "pipeline"))
+        closure = source_closure(_module(stage), ("stages", "aerialvla", "pipeline"))
         assert not [m for m in closure if m in WRITERS], stage
 
 

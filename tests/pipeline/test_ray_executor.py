@@ -24,8 +24,8 @@ from aerialvla.formats.curation_config import resolve
 from pipeline import parts
 from pipeline.executors import InlineExecutor
 from pipeline.hashing import task_id
-from pipeline.run import RunReport, run_pipeline
-from pipeline.runner import TaskFailedError
+from pipeline.run_pipeline import RunReport, run_pipeline
+from pipeline.run_stage import TaskFailedError
 from pipeline.stage import RunContext
 
 pytest.importorskip("ray")

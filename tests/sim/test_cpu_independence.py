@@ -28,7 +28,7 @@ import json, sys
 from pathlib import Path
 import cv2
 from aerialvla.sim import simulate as sim
-from aerialvla.sim.expert import PilotProfile
+from aerialvla.sim.pilot import PilotProfile
 
 try:
     from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__

@@ -13,8 +13,8 @@ from aerialvla.formats.traveluav.splits import SPLIT_FILES, read_split_files
 from aerialvla.kernel.geometry import yaw_of
 from aerialvla.sim import simulate as sim
 from aerialvla.sim.catalogue import CATALOGUE, distractors_of
-from aerialvla.sim.expert import PilotProfile
 from aerialvla.sim.maps import DEFAULT_MAPS
+from aerialvla.sim.pilot import PilotProfile
 from aerialvla.sim.recorder import EpisodeResult, fly_episode
 
 # Tiny episodes (starts 20-25 m from the target, 10 m altitude) keep the recording tests fast.

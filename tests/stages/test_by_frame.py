@@ -8,10 +8,10 @@ from typing import Any, NamedTuple
 
 import pytest
 
-from stages.binning import StepPoses
+from stages.bin_actions import StepPoses
 from stages.common import by_frame
-from stages.geofilter import RATE_COLUMN, Turning
-from stages.hints import Sighting
+from stages.derive_hints import Sighting
+from stages.filter_geometry import RATE_COLUMN, Turning
 from stages.ingest import SCHEMA as INGEST_SCHEMA
 
 

@@ -8,8 +8,8 @@ import torch
 from tokenizers import Tokenizer, decoders, models, pre_tokenizers, trainers
 from transformers import PreTrainedTokenizerFast
 
+from aerialvla.eval.evaluate import spec_options
 from aerialvla.eval.registry import load_policy
-from aerialvla.eval.runner import spec_options
 from aerialvla.formats.inputs import InputSettings
 from aerialvla.kernel.actions import action_text, parse_action_text
 from aerialvla.kernel.errors import ConfigError
@@ -18,7 +18,6 @@ from aerialvla.kernel.mosaic import mosaic_jpeg
 from aerialvla.kernel.prompt import build_prompt
 from aerialvla.policy import CheckpointError, Observation
 from aerialvla.vla.checkpoint import load_checkpoint_policy, save_checkpoint
-from aerialvla.vla.config import resolve
 from aerialvla.vla.decoding import (
     DECODE_RULES,
     DEFAULT_DECODE,
@@ -30,6 +29,7 @@ from aerialvla.vla.decoding import (
 )
 from aerialvla.vla.model import compact_model, image_inputs
 from aerialvla.vla.tokenizer import ExampleEncoder, build_tokenizer
+from aerialvla.vla.training_config import resolve
 
 PROMPTS = [build_prompt(h, d) for h in HINTS[:4] for d in ("a red car", "the big blue truck near the tree")]
 TINY = {"lm_hidden": 32, "lm_layers": 1, "lm_heads": 2, "lm_intermediate": 64}

@@ -2,8 +2,8 @@
 
 from pathlib import Path
 
-from aerialvla.vla.config import resolve
 from aerialvla.vla.flywheel import FINAL_OUT, Recipe, round_paths, run_recipe
+from aerialvla.vla.training_config import resolve
 
 
 def _trace(recipe: Recipe, final: Path = FINAL_OUT) -> tuple[list, list, Path]:

@@ -3,10 +3,10 @@ import torch
 
 from aerialvla.kernel.actions import action_text, parse_action_text
 from aerialvla.kernel.prompt import build_prompt
-from aerialvla.vla.config import resolve
 from aerialvla.vla.decoding import ActionGrammar, complete, greedy_actions, token_surfaces, valid_prefix
 from aerialvla.vla.model import compact_model, image_inputs
 from aerialvla.vla.tokenizer import ExampleEncoder, build_tokenizer
+from aerialvla.vla.training_config import resolve
 
 PROMPTS = [build_prompt("forward-right", "a red car"), build_prompt("to your left", "the big blue truck near the tree"),
            build_prompt("", "a dog")]

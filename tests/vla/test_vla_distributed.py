@@ -23,10 +23,10 @@ from safetensors.torch import load_file
 from vla_factory import TINY, tiny_base_config, tiny_config
 
 from aerialvla.vla import training
-from aerialvla.vla.config import resolve
 from aerialvla.vla.data import open_runs, rank_rows
 from aerialvla.vla.distributed import Peers, World
 from aerialvla.vla.training import Trainer, TrainingRunError, train
+from aerialvla.vla.training_config import resolve
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="reads /proc; ranks die with their launcher via prctl")
 

@@ -1,10 +1,10 @@
 import torch
 
 from aerialvla.kernel.prompt import build_prompt
-from aerialvla.vla.config import resolve
 from aerialvla.vla.model import compact_model, freeze_for_training, image_inputs
 from aerialvla.vla.tokenizer import ExampleEncoder, build_tokenizer
 from aerialvla.vla.tower import imagenet_state_dict
+from aerialvla.vla.training_config import resolve
 
 PROMPT = build_prompt("forward-left", "a red car")
 SMALL = {"lm_hidden": 32, "lm_layers": 1, "lm_heads": 2, "lm_intermediate": 64}

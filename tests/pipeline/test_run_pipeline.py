@@ -13,7 +13,7 @@ from toy_stages import Halves, Numbers
 from pipeline import parts
 from pipeline.executors import InlineExecutor, ProcessExecutor
 from pipeline.hashing import task_id
-from pipeline.run import run_pipeline
+from pipeline.run_pipeline import run_pipeline
 from pipeline.stage import RunContext
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from aerialvla.kernel.geometry import yaw_of
-from aerialvla.sim.expert import IMAGE_TICKS, Expert, Pilot, PilotProfile, city_altitude_cap, delayed_route
+from aerialvla.sim.pilot import IMAGE_TICKS, Expert, Pilot, PilotProfile, city_altitude_cap, delayed_route
 from aerialvla.sim.vehicle import Multirotor
 from aerialvla.sim.world import Box, World
 

@@ -15,9 +15,9 @@ import numpy as np
 import polars as pl
 import pytest
 
-from aerialvla.eval import runner
+from aerialvla.eval import evaluate as evaluation
 from aerialvla.eval.baselines import HintPolicy
-from aerialvla.eval.runner import evaluate
+from aerialvla.eval.evaluate import evaluate
 from aerialvla.formats.traveluav.reader import list_ticks, read_descriptions, read_log_ticks
 from aerialvla.kernel.errors import EvalOutputError
 from evalkit import script_metrics, tree
@@ -145,7 +145,7 @@ class KillServer(HintPolicy):
 
     def act(self, observation):
         if observation.step == 3 and (self.always or not self.kills):
-            server, _ = next(iter(runner._WORKER.links.values()))
+            server, _ = next(iter(evaluation._WORKER.links.values()))
             os.kill(server.process.pid, signal.SIGKILL)
             server.process.wait()
             self.kills += 1

@@ -13,7 +13,7 @@ from pipeline.atomic import publish_folder, remove_stale_temps, write_atomic
 from pipeline.executors import InlineExecutor
 from pipeline.hashing import stable_hash, task_id
 from pipeline.parts import StageOrderError
-from pipeline.runner import run_stage
+from pipeline.run_stage import run_stage
 from pipeline.stage import DROPPED, KEPT, RecordKey, RunContext, Stage, Task, TaskResult
 
 CALLS: list[str] = []

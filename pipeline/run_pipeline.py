@@ -14,7 +14,7 @@ from pipeline.executors import Executor, local_executor
 from pipeline.hashing import stable_hash
 from pipeline.ledger import build_ledger
 from pipeline.parts import STAGE_MANIFEST
-from pipeline.runner import StageReport, run_chain, run_stage
+from pipeline.run_stage import StageReport, run_chain, run_stage
 from pipeline.stage import DROPPED, KEPT, QUARANTINED, RunContext, Stage, Task
 
 LEDGER_FILE = "ledger.parquet"

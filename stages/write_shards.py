@@ -77,7 +77,7 @@ class ShardsStage(CurationStage):
                 continue
             side = ctx.read_sidecar("binning", t.id)
             if side is None:
-                continue  # the binning stage did not complete: the runner says so (StageOrderError)
+                continue  # the binning stage did not complete: the stage runner says so (StageOrderError)
             frames = side["summary"]["frames"]
             if frames:
                 per_split.setdefault(t.payload["split"], []).append((t.id, t.key, sorted(frames)))

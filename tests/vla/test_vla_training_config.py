@@ -3,7 +3,7 @@ import math
 import pytest
 
 from aerialvla.kernel.errors import ConfigError
-from aerialvla.vla.config import TrainConfig, load_config_file, resolve
+from aerialvla.vla.training_config import TrainConfig, load_config_file, resolve
 
 
 def test_base_preset_is_the_papers_recipe():
