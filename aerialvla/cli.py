@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING, Annotated, Any, NoReturn, Optional
 import typer
 
 from aerialvla import __version__
-from aerialvla.errors import AerialVLAError, OutPathError
-from aerialvla.paths import CHECKPOINT, DATA_CARDS, EVAL_DATA, EVAL_OUT, TRAIN_DATA, TRAIN_OUT, check_out_path
+from aerialvla.formats.paths import CHECKPOINT, DATA_CARDS, EVAL_DATA, EVAL_OUT, TRAIN_DATA, TRAIN_OUT, check_out_path
+from aerialvla.kernel.errors import AerialVLAError, OutPathError
 from pipeline.executors import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_RETRIES, default_workers  # Ray: imported when used
 from stages import STAGE_ORDER  # names only: the stage modules are imported when a command runs
 
@@ -86,8 +86,8 @@ def _run_errors() -> tuple[type[Exception], ...]:
     """The failures a run reports in one line: bad input, an executor that cannot run, tasks that failed."""
     from pipeline.executors import ExecutorError
     from pipeline.parts import StageOrderError
-    from pipeline.run import ReconciliationError
-    from pipeline.runner import TaskFailedError, WorkerMismatchError
+    from pipeline.run_pipeline import ReconciliationError
+    from pipeline.run_stage import TaskFailedError, WorkerMismatchError
 
     return AerialVLAError, ExecutorError, ReconciliationError, StageOrderError, TaskFailedError, WorkerMismatchError
 
@@ -153,7 +153,7 @@ def inspect(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """What is in a shard, at a glance: container facts, channels or schema, then the content."""
-    from aerialvla.inspect import inspect_file
+    from aerialvla.tools.inspect import inspect_file
 
     raise typer.Exit(inspect_file(file, frame=frame, export=export, as_json=as_json))
 
@@ -162,8 +162,8 @@ def inspect(
 def validate(run: Annotated[Path, typer.Argument(help="A run folder written by `curate`.")]) -> None:
     """Check a run: shard hashes, schemas and count reconciliation (exit 1 on any mismatch, 2 when
     RUN is no run folder at all)."""
-    from aerialvla.run_manifest import MANIFEST_FILE
-    from aerialvla.validate import validate_run
+    from aerialvla.formats.run_manifest import MANIFEST_FILE
+    from aerialvla.tools.validate import validate_run
 
     # bad input (exit 2), not a run that fails the checks (exit 1)
     if not run.exists():
@@ -191,7 +191,7 @@ def viz(
                                                    "Default: the source as the manifest records it, from here.")] = None,
 ) -> None:
     """Write a Rerun recording (.rrd, no viewer needed) of the geometry filter's decisions."""
-    from aerialvla.viz import write_recording
+    from aerialvla.tools.viz import write_recording
 
     try:
         if out is not None:  # the default lies in RUN, which the manifest check covers
@@ -321,7 +321,8 @@ def train(
     with --resume and ends with the same weights as an uninterrupted one. Started by torchrun
     (`aerialvla-data torchrun ... train ...`), each process is one rank of a data-parallel run
     (docs/distributed-training.md)."""
-    from aerialvla.actions import AXES
+    from aerialvla.kernel.actions import AXES
+    from aerialvla.train import train as run_training
     from aerialvla.vla.distributed import (
         LOST_PEERS_EXIT,
         DistributedError,
@@ -329,7 +330,6 @@ def train(
         report_failure,
         world_from_env,
     )
-    from aerialvla.train import train as run_training
     from aerialvla.vla.training import TrainOptions
 
     try:
@@ -478,7 +478,7 @@ def eval_command(
     OSR and SPL are computed as the benchmark's metric script does, which prints the same numbers on
     OUT/POLICY/results. Finished episodes are reused when nothing changed; an interrupted
     evaluation resumes. Exit 1 when an episode ended in error (simulator lost twice, policy raised)."""
-    from aerialvla.eval.runner import EvalOptions, evaluate
+    from aerialvla.eval.evaluate import EvalOptions, evaluate
 
     options = EvalOptions(policies=tuple(policy or ()), source=source, out=out, splits=splits, per_split=episodes,
                           control=control, preset=preset, workers=workers, seed=seed, airsim=airsim, client=client,

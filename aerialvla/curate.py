@@ -14,14 +14,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from aerialvla.config import load_config_file, resolve
-from aerialvla.errors import AerialVLAError, ConfigError
-from aerialvla.paths import DATA_CARDS, EMBEDDED, RUNS, TRAIN_DATA, TRAIN_RUN, check_out_path
-from aerialvla.run_manifest import RunManifest, header
+from aerialvla.formats.curation_config import load_config_file, resolve
+from aerialvla.formats.paths import DATA_CARDS, EMBEDDED, RUNS, TRAIN_DATA, TRAIN_RUN, check_out_path
+from aerialvla.formats.run_manifest import RunManifest, header
+from aerialvla.kernel.errors import AerialVLAError, ConfigError
 from pipeline.executors import DEFAULT_CONNECT_TIMEOUT_S, DEFAULT_RETRIES, Executor, check_executor, default_workers
 from pipeline.executors import open_executor as open_named_executor
-from pipeline.run import run_pipeline, stage_modules
-from pipeline.runner import StageReport
+from pipeline.run_pipeline import run_pipeline, stage_modules
+from pipeline.run_stage import StageReport
 from pipeline.stage import RunContext, Stage
 from stages import all_stages
 from stages.sources import check_source
@@ -125,7 +125,7 @@ def run_context(options: CurateOptions) -> tuple[RunContext, dict[str, Any]]:
 
 
 def _card_folder(card_dir: Path, name: object) -> Path:
-    from aerialvla.datacard import card_folder  # with matplotlib: imported only where a card goes
+    from aerialvla.tools.datacard import card_folder  # with matplotlib: imported only where a card goes
 
     return card_folder(card_dir, name)
 
@@ -165,7 +165,7 @@ def stage_line(report: StageReport) -> str:
 def write_cards(run: Path, card_dir: Path | None) -> Path:
     """The card beside the shards (so RUN is a dataset folder whose data_files resolve) and, when
     `card_dir` is given, a copy there (the project's data_cards/NAME); the copy's path, else the card's."""
-    from aerialvla.datacard import write_data_card
+    from aerialvla.tools.datacard import write_data_card
 
     card = write_data_card(run, run)
     if card_dir is None:

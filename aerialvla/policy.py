@@ -1,16 +1,16 @@
 """The policy interface: what the closed loop flies and what training supplies.
 
 A policy sees, at each step, exactly what a curated training row holds: the mosaic JPEG (built
-with `aerialvla.mosaic.mosaic_jpeg`, the curation's own function) and the prompt (built with
-`aerialvla.hints.hint_at` and `aerialvla.prompt.build_prompt`, the curation's hint rule and
+with `aerialvla.kernel.mosaic.mosaic_jpeg`, the curation's own function) and the prompt (built with
+`aerialvla.kernel.hints.hint_at` and `aerialvla.kernel.prompt.build_prompt`, the curation's hint rule and
 prompt). It answers with action text, "NN NN NN" or "00 49 49 LAND", which the loop parses with
-`aerialvla.actions.parse_action_text`, the same codec the labels were written with.
+`aerialvla.kernel.actions.parse_action_text`, the same codec the labels were written with.
 
 Privileged baselines (the expert) also get the pose, the target and the episode's scene; the loop
 fills those fields only for a policy whose `privileged` is True, so a learned policy cannot lean
 on them by accident.
 
-A trained policy's `inputs` are the input settings of its training runs (`aerialvla.inputs`), which
+A trained policy's `inputs` are the input settings of its training runs (`aerialvla.formats.inputs`), which
 the closed loop builds its steps with; a baseline has none and flies with the evaluation's defaults.
 
 The implementations import this interface and nothing here imports them: the factory that builds
@@ -25,11 +25,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from aerialvla.errors import AerialVLAError
-from aerialvla.traveluav.layout import SceneObjectSpec
+from aerialvla.formats.traveluav.layout import SceneObjectSpec
+from aerialvla.kernel.errors import AerialVLAError
 
 if TYPE_CHECKING:
-    from aerialvla.inputs import InputSettings
+    from aerialvla.formats.inputs import InputSettings
 
 
 class PolicySpecError(AerialVLAError, ValueError):
@@ -72,7 +72,7 @@ class Observation:
 
     def image_rgb(self) -> np.ndarray:
         """The mosaic decoded to H x W x 3 RGB uint8 (as the training loader decodes a shard row)."""
-        from aerialvla.mosaic import decode_jpeg_rgb
+        from aerialvla.kernel.mosaic import decode_jpeg_rgb
 
         return decode_jpeg_rgb(self.image_jpeg)
 

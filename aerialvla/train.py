@@ -12,13 +12,13 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
-from aerialvla.errors import ConfigError
-from aerialvla.paths import TRAIN_DATA
-from aerialvla.vla.config import TrainConfig
+from aerialvla.formats.paths import TRAIN_DATA
+from aerialvla.kernel.errors import ConfigError
 from aerialvla.vla.distributed import World
 from aerialvla.vla.flywheel import RECIPE_FEATURES, Recipe, run_recipe
 from aerialvla.vla.training import TrainOptions, TrainReport, training_config
 from aerialvla.vla.training import train as run_training
+from aerialvla.vla.training_config import TrainConfig
 
 Log = Callable[[str], None]
 

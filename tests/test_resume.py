@@ -19,9 +19,9 @@ import pyarrow.parquet as pq
 import pytest
 from factory import write_trajectory
 
-from aerialvla.mcap_io import read_mcap_summary
-from aerialvla.traveluav.recording import write_split_files
-from aerialvla.validate import validate_run
+from aerialvla.formats.mcap_io import read_mcap_summary
+from aerialvla.formats.traveluav.recording import write_split_files
+from aerialvla.tools.validate import validate_run
 from pipeline.hashing import sha256_file, task_id
 from stages import STAGE_ORDER
 
@@ -192,7 +192,7 @@ def test_changing_mosaic_quality_reruns_what_reads_the_mosaic(make_run) -> None:
 
 
 def test_a_code_change_in_one_stage_reruns_that_stage_to_the_same_bytes(make_run, monkeypatch) -> None:
-    from stages.mosaic import MosaicStage
+    from stages.compose_mosaic import MosaicStage
 
     first = make_run(three)
     hashes = first.shard_hashes()

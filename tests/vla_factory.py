@@ -15,7 +15,7 @@ import pytest
 from conftest import execute
 from factory import write_trajectory
 
-from aerialvla.traveluav.recording import write_split_files
+from aerialvla.formats.traveluav.recording import write_split_files
 
 # (map, uuid, yaw rate rad/s, target (N, E, D)); 6 image frames each (26 log ticks).
 TRAJECTORIES = (
@@ -99,7 +99,7 @@ def write_tiny_base(folder: Path) -> Path:
     import torch
     from transformers import CLIPVisionConfig, LlamaConfig, LlavaConfig, LlavaForConditionalGeneration
 
-    from aerialvla.prompt import build_prompt
+    from aerialvla.kernel.prompt import build_prompt
     from aerialvla.vla.tokenizer import build_tokenizer
 
     tok = build_tokenizer([build_prompt("to your left", "the left target box"), build_prompt("forward-right", "anything")])
@@ -122,14 +122,14 @@ def write_tiny_base(folder: Path) -> Path:
 
 def tiny_base_config(base: Path, **overrides: Any) -> Any:
     """The --base preset on the tiny base, sized for seconds."""
-    from aerialvla.vla.config import resolve
+    from aerialvla.vla.training_config import resolve
 
     return resolve({"base": str(base), "batch_size": 8, "micro_batch_size": 4, "epochs": 1.0, "workers": 0,
                     "val_fraction": 0.2, **overrides}, base=True)
 
 
 def tiny_config(**overrides: Any) -> Any:
-    from aerialvla.vla.config import resolve
+    from aerialvla.vla.training_config import resolve
 
     return resolve({**TINY, **overrides})
 

@@ -1,4 +1,4 @@
-"""Record one expert episode in the TravelUAV layout (through `aerialvla.traveluav.recording` only).
+"""Record one expert episode in the TravelUAV layout (through `aerialvla.formats.traveluav.recording` only).
 
 The expert flies first, without cameras; only a successful flight (landed, no collision, within
 `MAX_LANDING_ERROR_M` of the target) is rendered and written, so failed attempts cost no
@@ -17,16 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-from aerialvla.geometry import quat_from_euler, vec_norm
+from aerialvla.formats.traveluav.layout import IMAGE_EVERY, SceneObjectSpec
+from aerialvla.formats.traveluav.recording import TrajectoryWriter, make_log_record
+from aerialvla.kernel.geometry import quat_from_euler, vec_norm
 from aerialvla.sim.cameras import CAMERA_FOLDERS, load_camera_table
 from aerialvla.sim.catalogue import asset_name, distractors_of
-from aerialvla.sim.expert import Expert, Flight, Pilot
+from aerialvla.sim.pilot import Expert, Flight, Pilot
 from aerialvla.sim.planner import NoPathError
 from aerialvla.sim.render import DEPTH_PERSPECTIVE, SCENE, render
 from aerialvla.sim.vehicle import Multirotor
 from aerialvla.sim.world import SceneObject, World
-from aerialvla.traveluav.layout import IMAGE_EVERY, SceneObjectSpec
-from aerialvla.traveluav.recording import TrajectoryWriter, make_log_record
 
 MAX_LANDING_ERROR_M = 20.0  # the benchmark's success radius
 IMU_NOISE_STD = 0.005  # rad/s and m/s^2: a little sensor noise, seeded per episode
@@ -141,7 +141,7 @@ def write_trajectory(world: World, spec: EpisodeSpec, flight: Flight, out_root: 
             writer.write_depth(folder, sample.tick, views[DEPTH_PERSPECTIVE])
     first, last = flight.ticks[0].state, flight.ticks[-1].state
     target = spec.target
-    # rotation: (roll, pitch, yaw) in radians, our Euler convention (see aerialvla.geometry).
+    # rotation: (roll, pitch, yaw) in radians, our Euler convention (see aerialvla.kernel.geometry).
     writer.write_mark(
         target.name, target.position, (0.0, 0.0, target.yaw),
         start={"position": first.position.tolist(), "orientation": first.orientation.tolist()},

@@ -39,12 +39,16 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from aerialvla import fdlibm
-from aerialvla.errors import AerialVLAError, ConfigError
-from aerialvla.paths import check_out_path
+from aerialvla.formats.paths import check_out_path
+from aerialvla.kernel import fdlibm
+from aerialvla.kernel.errors import AerialVLAError, ConfigError
 
+from aerialvla.formats.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_DIR
+from aerialvla.formats.traveluav.reader import list_ticks
+from aerialvla.formats.traveluav.recording import write_split_files
 from aerialvla.sim.catalogue import CATALOGUE, place_targets
-from aerialvla.sim.expert import (
+from aerialvla.sim.maps import DEFAULT_MAPS, shared_world, style_of
+from aerialvla.sim.pilot import (
     CLEARANCE_M,
     COLUMN_CLEARANCE_M,
     GRID_RES_M,
@@ -52,13 +56,9 @@ from aerialvla.sim.expert import (
     PilotProfile,
     city_altitude_cap,
 )
-from aerialvla.sim.maps import DEFAULT_MAPS, shared_world, style_of
 from aerialvla.sim.planner import endpoint_free
 from aerialvla.sim.recorder import EpisodeResult, EpisodeSpec, record_episode
 from aerialvla.sim.world import World
-from aerialvla.traveluav.layout import CAMERAS, IMAGE_EVERY, LOG_DIR
-from aerialvla.traveluav.reader import list_ticks
-from aerialvla.traveluav.recording import write_split_files
 from pipeline.atomic import write_json_atomic
 from pipeline.hashing import source_fingerprint
 

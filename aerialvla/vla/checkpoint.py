@@ -7,7 +7,7 @@ A checkpoint folder holds:
   saved with the adapter), the base named in `aerialvla.json` as given;
 - the tokenizer (`tokenizer.json`, `tokenizer_config.json`), `preprocessor_config.json`;
 - `aerialvla.json`: what this toolkit needs to trust and fly it: kind, action preset, the input
-  settings of the curated runs (`aerialvla.inputs`: the closed loop builds its steps with them),
+  settings of the curated runs (`aerialvla.formats.inputs`: the closed loop builds its steps with them),
   the runs' manifest hashes, the training config (with the decode rule the policy flies with),
   step count, parameter counts, validation figures.
 
@@ -26,8 +26,8 @@ from typing import Any
 
 import torch
 
-from aerialvla.errors import ConfigError
-from aerialvla.inputs import InputSettings
+from aerialvla.formats.inputs import InputSettings
+from aerialvla.kernel.errors import ConfigError
 from aerialvla.policy import CheckpointError, Observation, Policy
 from pipeline.atomic import publish_folder, write_json_atomic
 
@@ -125,9 +125,9 @@ def _check_sizes(folder: Path, config: dict[str, Any], meta: dict[str, Any]) -> 
     other model is built; from_pretrained would otherwise fill any part the file leaves out with
     transformers' defaults (a 7B language model, a CLIP tower). The vocabulary is checked against
     the tokenizer once it is loaded."""
-    from aerialvla.vla.config import IMAGE_SIZE
     from aerialvla.vla.model import MAX_POSITIONS
     from aerialvla.vla.tower import MODEL_TYPE
+    from aerialvla.vla.training_config import IMAGE_SIZE
 
     tc = meta.get("training_config")
     if not isinstance(tc, dict):

@@ -19,8 +19,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from aerialvla.paths import RUNS, TRAIN_OUT
-from aerialvla.vla.config import TrainConfig
+from aerialvla.formats.paths import RUNS, TRAIN_OUT
+from aerialvla.vla.training_config import TrainConfig
 
 DAGGER_DATA = Path("data/dagger")
 RECIPE_FEATURES = RUNS / "features"  # one cache per run, shared by every round's training

@@ -20,12 +20,12 @@ from factory import run_header, test_config as small_views_config
 from gated_stages import control_dir, gated_stages
 from test_determinism import CONFIG, dataset
 
-from aerialvla.config import resolve
+from aerialvla.formats.curation_config import resolve
 from pipeline import parts
 from pipeline.executors import InlineExecutor
 from pipeline.hashing import task_id
-from pipeline.run import RunReport, run_pipeline
-from pipeline.runner import TaskFailedError
+from pipeline.run_pipeline import RunReport, run_pipeline
+from pipeline.run_stage import TaskFailedError
 from pipeline.stage import RunContext
 
 pytest.importorskip("ray")

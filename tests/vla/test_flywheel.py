@@ -2,9 +2,9 @@
 
 from pathlib import Path
 
-from aerialvla.paths import TRAIN_OUT
-from aerialvla.vla.config import resolve
+from aerialvla.formats.paths import TRAIN_OUT
 from aerialvla.vla.flywheel import Recipe, round_paths, run_recipe
+from aerialvla.vla.training_config import resolve
 
 
 def _trace(recipe: Recipe, final: Path = TRAIN_OUT) -> tuple[list, list, Path]:
