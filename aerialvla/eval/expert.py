@@ -48,8 +48,8 @@ from aerialvla.sim.world import World
 
 STEP_M = 4.0  # how far ahead on the leg each step aims (the demonstrations fly 2.5-4 m per image step)
 VERTICAL_STEP_M = 5.0  # on a vertical leg: the action's whole dz range (a 5 m command flies about 4.8 m)
-TURN_IN_PLACE_DEG = 60.0
-TURN_IN_PLACE_RAD = math.radians(TURN_IN_PLACE_DEG)  # beyond this heading error (the forward hints' sectors) it turns in place
+TURN_IN_PLACE_DEG = 60.0  # beyond this heading error (outside the forward hints' sectors) it turns in place
+TURN_IN_PLACE_RAD = math.radians(TURN_IN_PLACE_DEG)
 VERTICAL_M = 0.3  # a target point closer than this horizontally is a vertical move
 REACH_M = 0.6  # a corner this close counts as reached
 PASSED_M = 1.5  # a corner passed (beyond its perpendicular) this close counts as reached
