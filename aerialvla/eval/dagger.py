@@ -39,9 +39,10 @@ from aerialvla.eval import client as sim_client
 from aerialvla.eval.control import CONTROL_MODES, SAMPLES_PER_STEP, execute
 from aerialvla.eval.episodes import EpisodeSource, select_episodes
 from aerialvla.eval.expert import ExpertPolicy
-from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, LoopSettings, policy_episode
+from aerialvla.eval.loop import PROGRESS_SAMPLES, STUCK_M, STUCK_STEPS, LoopSettings, loop_settings, policy_episode
 from aerialvla.eval.registry import check_decode, check_spec, load_policy
 from aerialvla.eval.servers import EmbeddedServer
+from aerialvla.formats.inputs import DEFAULT_PRESET, InputSettings
 from aerialvla.formats.paths import TRAIN_DATA
 from aerialvla.formats.traveluav.layout import EXPERT_LABELS_FILE, IMAGE_EVERY, ExpertLabel
 from aerialvla.formats.traveluav.png import decode_png
@@ -425,6 +426,7 @@ def _shutdown() -> None:
         link.close()
         server.stop()
     _W.links.clear()
+    _W.learner = None  # the next round in this process may fly another policy
 
 
 @dataclass(frozen=True)
@@ -469,15 +471,20 @@ def collect(options: DaggerOptions) -> RoundReport:
     policy, source, out = options.policy, Path(options.source), options.out
     check_spec(policy)
     check_decode(options.decode)
+    learner = load_policy(str(policy), **({"decode": options.decode} if options.decode else {}))
+    # A checkpoint flies on the inputs it was trained on (its mosaic, preset, description seed), as
+    # the evaluation flies it; a baseline on the default curation config's.
+    inputs = learner.inputs or InputSettings.defaults(DEFAULT_PRESET)
     settings = RoundSettings(round=options.round, beta=options.beta, seed=options.seed,
-                             loop=LoopSettings(control=options.control), parent=parent_hash(policy), policy=str(policy),
-                             source=str(options.source), decode=options.decode)
+                             loop=loop_settings(inputs, control=options.control), parent=parent_hash(policy),
+                             policy=str(policy), source=str(options.source), decode=options.decode)
     settings = replace(settings, labeller=ExpertPolicy(preset=settings.loop.preset).describe(),
                        recording=_recording(source))
-    if settings.load_learner().privileged and settings.beta < 1.0:
+    if learner.privileged and settings.beta < 1.0:
         raise ConfigError(f"{policy} is privileged (it sees the pose): DAgger needs a policy that flies from the "
                           "images (only --beta 1, the expert alone, takes one)")
-    chosen = select_episodes(source, splits=["train"] if _has_splits(source) else None)
+    chosen = select_episodes(source, splits=["train"] if _has_splits(source) else None,
+                             description_seed=inputs.description_seed)
     if options.maps:
         unknown = sorted(set(options.maps) - {e.map_name for e in chosen})
         if unknown:

@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 from vla_factory import RUN_CONFIG, TINY, make_run, tiny_config
 
 from aerialvla.cli import app
+from aerialvla.eval import dagger
 from aerialvla.eval.evaluate import EvalOptions, evaluate
 from aerialvla.eval.registry import load_policy
 from aerialvla.eval.results import safe_name
@@ -24,7 +25,9 @@ from aerialvla.kernel.mosaic import mosaic_jpeg
 from aerialvla.kernel.prompt import build_prompt
 from aerialvla.kernel.trajectory import choose_description
 from aerialvla.policy import Observation, Policy
-from evalkit import tree
+from aerialvla.sim import simulate as sim
+from evalkit import SEED, tree
+from evalkit import TINY as TINY_EPISODES
 
 WIDE = {"COLUMNS": "250", "TERM": "dumb", "NO_COLOR": "1"}
 # Every input setting away from the default config: another preset (and so its mosaic mode), another
@@ -162,3 +165,32 @@ def test_a_checkpoint_from_before_the_settings_were_recorded_flies_as_before(tra
                     if k.startswith(f"{name}/") and not k.endswith("ori_info.json")}  # it names the policy's folder
              for name in ("checkpoint_out", "checkpoint_old")}
     assert len(flown["checkpoint_out"]) > 10 and flown["checkpoint_out"] == flown["checkpoint_old"]
+
+
+def test_a_dagger_round_flies_the_checkpoint_on_its_own_inputs(aerovla_checkpoint: Path, tmp_path: Path,
+                                                                monkeypatch):
+    source = tmp_path / "source"
+    assert len(sim.simulate(source, ["LowTown"], 1, SEED, 1, progress=False, profile=TINY_EPISODES, splits=("train",),
+                            images=False).written) == 1
+    seen: list[Observation] = []
+    load = dagger.RoundSettings.load_learner
+
+    def land_after_one_look(settings):  # the policy's first observation kept, then it lands
+        policy = load(settings)
+        policy.act = lambda observation: seen.append(observation) or "LAND"  # type: ignore[method-assign]
+        return policy
+
+    monkeypatch.setattr(dagger.RoundSettings, "load_learner", land_after_one_look)
+    out = tmp_path / "round"
+    dagger.collect(dagger.DaggerOptions(str(aerovla_checkpoint), out, source, round=1, beta=0.0, seed=0, workers=1,
+                                        progress=False))
+    loop = json.loads((out / dagger.DAGGER_FILE).read_text())["identity"]["loop"]
+    assert (loop["preset"], loop["mosaic_size"], loop["mosaic_mode"], loop["mosaic_quality"]) == (
+        "aerovla", 224, "aerovla", 80)
+    [flight] = [p for p in (out / "LowTown").iterdir() if p.is_dir()]
+    front, down = ((flight / camera / "000000.png").read_bytes() for camera in ("frontcamera", "downcamera"))
+    assert len(seen) == 1
+    assert seen[0].image_jpeg == mosaic_jpeg(decode_png(front), decode_png(down), size=224, mode="aerovla", quality=80)
+    [episode_id] = [f"LowTown/{p.name}" for p in (source / "LowTown").iterdir() if p.is_dir()]
+    descriptions = json.loads((source / episode_id / "object_description.json").read_text())
+    assert seen[0].prompt == build_prompt(seen[0].hint, descriptions[choose_description(descriptions, 3, episode_id)])
