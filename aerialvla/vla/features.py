@@ -9,16 +9,20 @@ with one thread: processes share two busy cores far better than threads of one p
 On disk: `FOLDER/meta.json` (what the cache was computed from: the backbone's weights hash, the
 preprocessing, the dataset) and `FOLDER/chunk-NNNNN.npy`, CHUNK rows each, written atomically:
 an interrupted extraction resumes at the first missing chunk, a changed dataset or tower starts
-over.
+over. `FOLDER.lock` is held (flock) while a process checks and extracts a run's features, so two
+trainings started side by side on the same run extract it once: the second waits, then reads.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import io
 import json
 import shutil
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -108,18 +112,48 @@ def cached_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess:
     return features
 
 
+@contextmanager
+def _extracting(folder: Path, progress: bool) -> Iterator[None]:
+    """Hold `folder`.lock exclusively (waiting, and saying so, while another process holds it)."""
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    with open(folder.with_name(folder.name + ".lock"), "a+b") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if progress:
+                print(f"features: waiting for another process extracting {folder}", file=sys.stderr)
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def _run_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess: ImagePreprocessor, folder: Path,
                   meta: dict, lo: int, hi: int, *, workers: int, progress: bool, compute: bool) -> torch.Tensor:
-    n = hi - lo
+    if compute:
+        with _extracting(folder, progress):
+            _extract(tower, index, preprocess, folder, meta, lo, hi, workers=workers, progress=progress)
+    return _read(folder, meta, hi - lo)
+
+
+def _chunk_paths(folder: Path, n: int) -> list[tuple[int, Path]]:
+    return [(c, folder / f"chunk-{c:05d}.npy") for c in range((n + CHUNK - 1) // CHUNK)]
+
+
+def _current(folder: Path, meta: dict) -> bool:
     meta_path = folder / "meta.json"
-    chunks = [(c, folder / f"chunk-{c:05d}.npy") for c in range((n + CHUNK - 1) // CHUNK)]
-    current = meta_path.is_file() and json.loads(meta_path.read_text()) == meta
-    if not compute and not (current and all(p.is_file() for _, p in chunks)):
-        raise FeatureCacheError(f"the features rank 0 cached in {folder} are not all there: every rank must see "
-                                "the same OUT (and feature_cache) folder, on one filesystem")
-    if not current:
+    return meta_path.is_file() and json.loads(meta_path.read_text()) == meta
+
+
+def _extract(tower: EfficientNetLiteTower, index: ShardIndex, preprocess: ImagePreprocessor, folder: Path,
+             meta: dict, lo: int, hi: int, *, workers: int, progress: bool) -> None:
+    """Compute the chunks of rows lo..hi not on disk yet (all of them for another `meta`)."""
+    n = hi - lo
+    chunks = _chunk_paths(folder, n)
+    if not _current(folder, meta):
         shutil.rmtree(folder, ignore_errors=True)
-        write_json_atomic(meta_path, meta)
+        write_json_atomic(folder / "meta.json", meta)
     todo = [(c, p) for c, p in chunks if not p.is_file()]
     if todo:
         rows = lo + np.concatenate([np.arange(c * CHUNK, min(n, (c + 1) * CHUNK)) for c, _ in todo])
@@ -138,6 +172,13 @@ def _run_features(tower: EfficientNetLiteTower, index: ShardIndex, preprocess: I
                 _save_npy(path, np.concatenate(pending))
                 pending, pending_rows, k = [], 0, k + 1
         bar.close()
+
+
+def _read(folder: Path, meta: dict, n: int) -> torch.Tensor:
+    chunks = _chunk_paths(folder, n)
+    if not (_current(folder, meta) and all(p.is_file() for _, p in chunks)):
+        raise FeatureCacheError(f"the features rank 0 cached in {folder} are not all there: every rank must see "
+                                "the same OUT (and feature_cache) folder, on one filesystem")
     first = np.load(chunks[0][1])
     features = torch.empty((n, *first.shape[1:]), dtype=torch.float16)
     for c, path in chunks:
