@@ -505,6 +505,7 @@ def collect(options: DaggerOptions) -> RoundReport:
                file=sys.stderr)
     try:
         if options.workers <= 1:
+            _W.learner = learner  # flown in this process: the policy loaded above, not a second copy
             for e in chosen:
                 outcomes.append(run_episode(out, e, settings))
                 bar.update(1)

@@ -173,14 +173,14 @@ def test_a_dagger_round_flies_the_checkpoint_on_its_own_inputs(aerovla_checkpoin
     assert len(sim.simulate(source, ["LowTown"], 1, SEED, 1, progress=False, profile=TINY_EPISODES, splits=("train",),
                             images=False).written) == 1
     seen: list[Observation] = []
-    load = dagger.RoundSettings.load_learner
+    load = dagger.load_policy
 
-    def land_after_one_look(settings):  # the policy's first observation kept, then it lands
-        policy = load(settings)
+    def land_after_one_look(spec, **options):  # the policy's first observation kept, then it lands
+        policy = load(spec, **options)
         policy.act = lambda observation: seen.append(observation) or "LAND"  # type: ignore[method-assign]
         return policy
 
-    monkeypatch.setattr(dagger.RoundSettings, "load_learner", land_after_one_look)
+    monkeypatch.setattr(dagger, "load_policy", land_after_one_look)
     out = tmp_path / "round"
     dagger.collect(dagger.DaggerOptions(str(aerovla_checkpoint), out, source, round=1, beta=0.0, seed=0, workers=1,
                                         progress=False))
